@@ -1,0 +1,101 @@
+# The default profile: the main job, end to end on 2 CPU cores in minutes.
+# Every section maps onto a typed dataclass in stages/config.py; unknown keys are errors.
+# Other profiles (profiles/*.yaml) are overlays of the keys that differ:
+#   make repro PROFILE=tiny   ->   dvc exp run -S <each overlay key>=<value>
+
+data:
+  source: synthetic          # synthetic | pascal3d
+  hulls: synthetic           # built-in hull set name or a hull file path
+  categories: []             # empty: every category of the hull set
+  image_size: 64
+  n_train_per_category: 300
+  n_test_per_category: 60
+  labeled_fraction: 0.1      # in (0, 1]; chosen per category, nested across fractions
+  seed: 0
+  synth:
+    elevation_min_deg: 0.0
+    elevation_max_deg: 40.0
+    tilt_max_deg: 10.0
+    object_scale_min: 0.55
+    object_scale_max: 0.8
+    translation_jitter: 0.08
+    truncation_prob: 0.1
+    noise_std: 4.0
+    blur_sigma: 0.6
+    shape_variation: 1.0
+  pascal3d:
+    train_json: data/pascal3d/pascal3d_train.json
+    val_json: data/pascal3d/pascal3d_val.json
+    image_root: data/pascal3d/images
+    bbox_enlarge: 1.1
+    missing_images: stop     # stop | skip
+
+model:
+  backbone: compact          # compact | resnet18 | resnet50 (torchvision extra)
+  backbone_weights: null     # local file with ImageNet weights (never downloaded)
+  freeze_backbone: false
+  d_model: 96
+  n_heads: 4
+  n_encoder_layers: 1
+  n_decoder_layers: 2
+  dim_feedforward: 192
+  transformer_dropout: 0.0
+  seg_channels: 48
+  seg_dropout: 0.2           # p_D, after every decoder layer (MC dropout)
+  coordconv: true
+  lifter_width: 256
+  lifter_layers: 3
+  shape_basis: 10
+  context_dim: 32
+  lifter_input_scale: 1.0
+  n_canonical_rotations: 4
+  inplane_augment_angle: 0.3927   # pi / 8
+  detach_lifter_input: false
+
+train:
+  epochs: 30
+  batch_size: 32
+  unlabeled_fraction: 0.5
+  lr: 0.001
+  weight_decay: 0.0001
+  lr_decay_epochs: []
+  w_2d: 1.0
+  w_seg: 1.0
+  w_reproj: 1.0
+  w_canon: 1.0
+  w_unlabeled: 1.0
+  seed: 0
+  num_threads: 2
+  device: cpu                # auto | cpu | cuda
+  amp: false
+  augment_flip: false
+  full_labels_no_segmentation: true
+  fresh_start_each_recursion: false
+
+infer:
+  n_dropout: 50              # N_D
+  alpha: 0.05                # Welch t-test level: p >= alpha is uncertain
+  batch_size: 32
+
+filter:
+  use_mc: true
+  use_visibility: true
+  use_agreement: true
+  occlusion_threshold: 0.5
+
+search:
+  enabled: true              # false: plain self-training (target = own prediction)
+  n_candidates: 32           # n_Q
+  sigma: 0.01                # Gaussian noise std, normalised image coordinates
+  seed: 0
+
+evaluate:
+  batch_size: 64
+
+report:
+  gallery_samples: 16
+
+recursions:
+  r1: {prev: r0}
+  r2: {prev: r1}
+  r3: {prev: r2}

@@ -1,0 +1,1 @@
+"""Datasets: the prepared Parquet schema, its readers/writers, and the labeled split."""

@@ -1,0 +1,1 @@
+"""Thin DVC stage modules: parse configuration, read inputs, call the library, write outputs."""
