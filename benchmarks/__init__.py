@@ -1,0 +1,1 @@
+"""Benchmarks: fast paths timed beside their references."""
