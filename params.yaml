@@ -12,17 +12,19 @@ data:
   n_test_per_category: 60
   labeled_fraction: 0.1      # in (0, 1]; chosen per category, nested across fractions
   seed: 0
-  synth:
-    elevation_min_deg: 0.0
-    elevation_max_deg: 40.0
-    tilt_max_deg: 10.0
-    object_scale_min: 0.55
-    object_scale_max: 0.8
+  synth:                     # procedural generator (pipeline.synth.SynthConfig)
+    elevation_range: [0.0, 40.0]   # camera elevation, degrees
+    max_tilt: 10.0                 # in-plane rotation, degrees
+    fill_range: [0.55, 0.85]       # object box side / image side
     translation_jitter: 0.08
     truncation_prob: 0.1
-    noise_std: 4.0
-    blur_sigma: 0.6
-    shape_variation: 1.0
+    truncation_range: [0.15, 0.4]
+    shape_scale: 1.0               # std of the non-rigid shape coefficients
+    colour_jitter: 0.1
+    light_jitter: 0.35
+    noise_std_range: [1.0, 5.0]    # Gaussian pixel noise, 0..255 levels
+    blur_sigma_range: [0.35, 0.8]  # pixels
+    visibility_tol: 1.0            # depth tolerance of the keypoint visibility test, pixels
   pascal3d:
     train_json: data/pascal3d/pascal3d_train.json
     val_json: data/pascal3d/pascal3d_val.json
@@ -75,7 +77,8 @@ train:
 infer:
   n_dropout: 50              # N_D
   alpha: 0.05                # Welch t-test level: p >= alpha is uncertain
-  batch_size: 32
+  batch_size: 8              # images per batch; each carries N_D segmentation passes
+  seed: 0                    # dropout masks
 
 filter:
   use_mc: true

@@ -35,18 +35,21 @@ class ConfigError(UserError):
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class SynthSection:
-    """Knobs of the procedural dataset (see ``pipeline.synth.SynthConfig``)."""
+    """Knobs of the procedural dataset, one-to-one with ``pipeline.synth.SynthConfig``
+    (angles in degrees, sizes as fractions of the image side, ranges as [low, high])."""
 
-    elevation_min_deg: float = 0.0
-    elevation_max_deg: float = 40.0
-    tilt_max_deg: float = 10.0
-    object_scale_min: float = 0.55
-    object_scale_max: float = 0.8
+    elevation_range: list[float] = field(default_factory=lambda: [0.0, 40.0])
+    max_tilt: float = 10.0
+    fill_range: list[float] = field(default_factory=lambda: [0.55, 0.85])
     translation_jitter: float = 0.08
     truncation_prob: float = 0.1
-    noise_std: float = 4.0
-    blur_sigma: float = 0.6
-    shape_variation: float = 1.0
+    truncation_range: list[float] = field(default_factory=lambda: [0.15, 0.4])
+    shape_scale: float = 1.0
+    colour_jitter: float = 0.1
+    light_jitter: float = 0.35
+    noise_std_range: list[float] = field(default_factory=lambda: [1.0, 5.0])
+    blur_sigma_range: list[float] = field(default_factory=lambda: [0.35, 0.8])
+    visibility_tol: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -124,7 +127,8 @@ class TrainSection:
 class InferSection:
     n_dropout: int = 50
     alpha: float = 0.05
-    batch_size: int = 32
+    batch_size: int = 8
+    seed: int = 0
 
 
 @dataclass(frozen=True)

@@ -66,7 +66,7 @@ def builtin_templates(hulls: HullSet) -> dict[str, np.ndarray]:
     out = {}
     for name, cat in hulls.categories.items():
         if name in synth_templates.CATEGORIES and tuple(
-            synth_templates.keypoint_names(name)
+            synth_templates.KEYPOINTS[name]
         ) == tuple(cat.keypoints):
             out[name] = synth_templates.template(name)
     return out

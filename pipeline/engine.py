@@ -1,0 +1,262 @@
+"""Training and prediction loops (DETR's ``engine.py`` role): no config reading, no file I/O.
+
+Training set-up (paper sec. 4.3): recursion 0 trains on labeled samples only; later recursions
+put **both kinds of sample in every batch**, ``round(batch_size * unlabeled_fraction)``
+unlabeled ones with their pseudo-labels. An epoch is one pass over all training samples used
+(labeled + unlabeled); each pool is reshuffled whenever it is exhausted. The batch order of
+epoch ``e`` and every random draw inside it (dropout, lifter augmentation) derive from
+``(seed, e)`` only, so a run resumed from the checkpoint of epoch ``e - 1`` continues exactly as
+an uninterrupted one would.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from pipeline.losses import Criterion, LossWeights, Targets, check_finite, weighted_total
+from pipeline.nets import PPHNet
+
+IGNORE = 255
+
+
+class TrainSet(NamedTuple):
+    """Everything a training run sees, global keypoints (``K``), all numpy.
+
+    ``target_2d`` holds ground truth for labeled samples and pseudo-targets for unlabeled
+    ones, in normalised coordinates; ``segmentation`` holds ground-truth planar maps or
+    pseudo-labels (255 = uncertain, ignored).
+    """
+
+    images: np.ndarray  # (N, H, W, 3) uint8
+    class_mask: np.ndarray  # (N, K) bool
+    target_2d: np.ndarray  # (N, K, 2) float32 normalised
+    target_mask: np.ndarray  # (N, K) bool
+    is_labeled: np.ndarray  # (N,) bool
+    segmentation: np.ndarray  # (N, H, W) uint8
+
+    def __len__(self) -> int:
+        return len(self.is_labeled)
+
+
+@dataclass(frozen=True)
+class TrainArgs:
+    epochs: int
+    batch_size: int
+    unlabeled_fraction: float
+    lr: float
+    weight_decay: float
+    lr_decay_epochs: tuple[int, ...] = ()
+    weights: LossWeights = field(default_factory=LossWeights)
+    w_unlabeled: float = 1.0
+    seed: int = 0
+    device: str = "cpu"
+    amp: bool = False
+
+
+def epoch_batches(
+    is_labeled: np.ndarray, batch_size: int, unlabeled_fraction: float, seed: int, epoch: int
+) -> list[np.ndarray]:
+    """Index batches of one epoch; every batch mixes both kinds when both exist."""
+    rng = np.random.default_rng([seed, epoch, 7919])
+    lab, unl = np.flatnonzero(is_labeled), np.flatnonzero(~is_labeled)
+    n = len(lab) + len(unl)
+    if n == 0:
+        return []
+    n_batches = math.ceil(n / batch_size)
+    if len(lab) and len(unl):
+        n_unl = min(max(1, round(batch_size * unlabeled_fraction)), batch_size - 1)
+    else:
+        n_unl = batch_size if len(unl) else 0
+    n_lab = batch_size - n_unl
+
+    def stream(pool: np.ndarray, count: int) -> np.ndarray:
+        if count == 0 or len(pool) == 0:
+            return np.empty(0, np.int64)
+        reps = math.ceil(count / len(pool))
+        return np.concatenate([rng.permutation(pool) for _ in range(reps)])[:count]
+
+    lab_stream = stream(lab, n_lab * n_batches)
+    unl_stream = stream(unl, n_unl * n_batches)
+    batches = []
+    for b in range(n_batches):
+        parts = [lab_stream[b * n_lab : (b + 1) * n_lab], unl_stream[b * n_unl : (b + 1) * n_unl]]
+        batches.append(np.concatenate(parts))
+    return batches
+
+
+def to_tensors(data: TrainSet, index: np.ndarray, device: torch.device) -> tuple[torch.Tensor, Targets]:
+    """Images ``(B, 3, H, W)`` float in [0, 1] and :class:`Targets` for ``index``."""
+    images = torch.from_numpy(data.images[index]).to(device).permute(0, 3, 1, 2).float() / 255.0
+    seg = torch.from_numpy(data.segmentation[index].astype(np.int64)).to(device)
+    targets = Targets(
+        keypoints_2d=torch.from_numpy(data.target_2d[index]).to(device),
+        target_mask=torch.from_numpy(data.target_mask[index]).to(device),
+        is_labeled=torch.from_numpy(data.is_labeled[index]).to(device),
+        segmentation=seg,
+        class_mask=torch.from_numpy(data.class_mask[index]).to(device),
+    )
+    return images, targets
+
+
+def scale_unlabeled(terms: dict[str, torch.Tensor], w_unlabeled: float) -> dict[str, torch.Tensor]:
+    return {k: v * w_unlabeled if k.endswith("_unlabeled") else v for k, v in terms.items()}
+
+
+def lr_at(args: TrainArgs, epoch: int) -> float:
+    return args.lr * 0.1 ** sum(epoch >= e for e in args.lr_decay_epochs)
+
+
+def make_optimizer(model: PPHNet, args: TrainArgs) -> torch.optim.Optimizer:
+    params = [p for p in model.parameters() if p.requires_grad]
+    return torch.optim.AdamW(params, lr=args.lr, weight_decay=args.weight_decay)
+
+
+EpochCallback = Callable[[int, dict[str, float]], None]
+
+
+def train(
+    model: PPHNet,
+    data: TrainSet,
+    args: TrainArgs,
+    optimizer: torch.optim.Optimizer,
+    start_epoch: int = 0,
+    on_epoch_end: EpochCallback | None = None,
+    progress: bool = True,
+) -> list[dict[str, float]]:
+    """Train ``model`` in place from ``start_epoch`` to ``args.epochs``; returns epoch logs.
+
+    ``on_epoch_end(epoch, log)`` runs after each epoch (checkpointing, curves). A non-finite
+    loss stops with :class:`FloatingPointError` naming the term.
+    """
+    device = torch.device(args.device)
+    criterion = Criterion()
+    use_amp = args.amp and device.type == "cuda"
+    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
+    logs = []
+    for epoch in range(start_epoch, args.epochs):
+        for group in optimizer.param_groups:
+            group["lr"] = lr_at(args, epoch)
+        torch.manual_seed(args.seed * 100003 + epoch)
+        model.train()
+        batches = epoch_batches(data.is_labeled, args.batch_size, args.unlabeled_fraction,
+                                args.seed, epoch)
+        sums: dict[str, float] = {}
+        bar = tqdm(batches, desc=f"epoch {epoch + 1}/{args.epochs}", disable=not progress,
+                   leave=False)
+        for index in bar:
+            images, targets = to_tensors(data, index, device)
+            with torch.autocast(device.type, enabled=use_amp):
+                outputs = model(images, targets.class_mask)
+                terms = scale_unlabeled(criterion(outputs, targets), args.w_unlabeled)
+            check_finite(terms)
+            total = weighted_total(terms, args.weights)
+            optimizer.zero_grad(set_to_none=True)
+            scaler.scale(total).backward()
+            scaler.step(optimizer)
+            scaler.update()
+            for k, v in terms.items():
+                sums[k] = sums.get(k, 0.0) + float(v)
+            sums["loss_total"] = sums.get("loss_total", 0.0) + float(total)
+            bar.set_postfix({k.replace("loss_", ""): f"{v:.3f}" for k, v in terms.items()})
+        log = {"epoch": epoch + 1, "lr": lr_at(args, epoch)}
+        log |= {k: v / max(len(batches), 1) for k, v in sums.items()}
+        logs.append(log)
+        if on_epoch_end is not None:
+            on_epoch_end(epoch, log)
+    return logs
+
+
+class Predictions(NamedTuple):
+    """Model outputs on a dataset, numpy, normalised units (see the package docstring)."""
+
+    keypoints_2d: np.ndarray  # (N, K, 2)
+    keypoints_3d: np.ndarray  # (N, K, 3)
+    segmentation: np.ndarray | None  # (N, H, W) uint8 argmax labels, or None
+
+
+@torch.no_grad()
+def predict(
+    model: PPHNet,
+    images: np.ndarray,
+    class_mask: np.ndarray,
+    batch_size: int,
+    device: str = "cpu",
+    progress: bool = True,
+    desc: str = "predict",
+) -> Predictions:
+    """Deterministic (eval-mode) predictions for ``images (N, H, W, 3)`` uint8."""
+    dev = torch.device(device)
+    model.eval()
+    kp2, kp3, seg = [], [], []
+    for start in tqdm(range(0, len(images), batch_size), desc=desc, disable=not progress, leave=False):
+        sl = slice(start, start + batch_size)
+        x = torch.from_numpy(images[sl]).to(dev).permute(0, 3, 1, 2).float() / 255.0
+        out = model(x, torch.from_numpy(class_mask[sl]).to(dev))
+        kp2.append(out.keypoints_2d.float().cpu().numpy())
+        kp3.append(out.keypoints_3d.float().cpu().numpy())
+        if out.segmentation_logits is not None:
+            seg.append(out.segmentation_logits.argmax(1).to(torch.uint8).cpu().numpy())
+    k = class_mask.shape[1]
+    size = images.shape[1]
+    return Predictions(
+        np.concatenate(kp2) if kp2 else np.zeros((0, k, 2), np.float32),
+        np.concatenate(kp3) if kp3 else np.zeros((0, k, 3), np.float32),
+        (np.concatenate(seg) if seg else np.zeros((0, size, size), np.uint8)) if model.segmentation is not None else None,
+    )
+
+
+class MCPredictions(NamedTuple):
+    """One deterministic pass of T_B, T_R, T_Y, T_X and N_D dropout passes of T_S."""
+
+    keypoints_2d: np.ndarray  # (N, K, 2) normalised
+    keypoints_3d: np.ndarray  # (N, K, 3) normalised units
+    labels: np.ndarray  # (N, H, W) uint8, most probable class by mean softmax
+    certain: np.ndarray  # (N, H, W) bool, Welch p < alpha
+    p_value: np.ndarray  # (N, H, W) float32
+    mean_prob: np.ndarray  # (N, H, W) float32
+
+
+@torch.no_grad()
+def mc_predict(
+    model: PPHNet,
+    images: np.ndarray,
+    class_mask: np.ndarray,
+    n_dropout: int,
+    alpha: float,
+    batch_size: int,
+    device: str = "cpu",
+    progress: bool = True,
+) -> MCPredictions:
+    """MC-dropout inference (paper sec. 4.1): backbone, transformer and lifter run **once**
+    per image in eval mode; the segmentation branch runs ``n_dropout`` times with dropout on,
+    all passes sharing one batched tensor (:meth:`PPHNet.segment_mc`)."""
+    from pipeline.pseudo.mc import mc_certainty
+
+    dev = torch.device(device)
+    model.eval()
+    model.set_mc_dropout(True)
+    chunks: dict[str, list] = {k: [] for k in MCPredictions._fields}
+    try:
+        for start in tqdm(range(0, len(images), batch_size), desc="mc-dropout", disable=not progress,
+                          leave=False):
+            sl = slice(start, start + batch_size)
+            x = torch.from_numpy(images[sl]).to(dev).permute(0, 3, 1, 2).float() / 255.0
+            feats = model.forward_features(x)
+            out = model.forward_heads(feats, torch.from_numpy(class_mask[sl]).to(dev),
+                                      with_segmentation=False)
+            logits = model.segment_mc(feats, n_dropout)  # (N_D, B, S, H, W)
+            mc = mc_certainty(logits.transpose(0, 1).float().cpu(), alpha)
+            chunks["keypoints_2d"].append(out.keypoints_2d.float().cpu().numpy())
+            chunks["keypoints_3d"].append(out.keypoints_3d.float().cpu().numpy())
+            for name in ("labels", "certain", "p_value", "mean_prob"):
+                chunks[name].append(getattr(mc, name))
+    finally:
+        model.set_mc_dropout(False)
+    return MCPredictions(*(np.concatenate(chunks[k]) for k in MCPredictions._fields))

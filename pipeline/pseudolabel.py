@@ -1,0 +1,137 @@
+"""A recursion's pseudo-labelling over a whole unlabeled set, category by category.
+
+Glue between the per-category kernels of :mod:`pipeline.pseudo` and dataset-wide arrays:
+samples are grouped by category (each category has its own planes and class offset), each
+group runs through the batched kernels, and results are scattered back in sample order.
+Keypoints here are **category-local, in pixels**, as stored in the pseudo-label artifacts.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from pipeline.data.split import category_rng
+from pipeline.errors import DataError
+from pipeline.hulls import HullSet
+from pipeline.pseudo.agreement import make_pseudo_labels
+from pipeline.pseudo.mc import MCResult
+from pipeline.pseudo.search import search_pseudo_targets
+from pipeline.pseudo.visibility import estimate_visibility
+
+
+class FilterOutput(NamedTuple):
+    pseudo_labels: np.ndarray  # (N, H, W) uint8, 255 uncertain
+    direction: np.ndarray  # (N,) int8
+    plane_visible: list[np.ndarray]  # N arrays (s_z,) bool
+    agreement: np.ndarray  # (N, 2) float32
+
+
+class SearchOutput(NamedTuple):
+    targets: list[np.ndarray]  # N arrays (k_z, 2) float32 pixels
+    chosen_plane: list[np.ndarray]  # N arrays (k_z,) int16
+    chosen_candidate: list[np.ndarray]
+    iou: list[np.ndarray]
+    moved: list[np.ndarray]
+
+
+def _check_finite(name: str, arrays: list[np.ndarray], sample_ids: list[str], where: str) -> None:
+    for sid, a in zip(sample_ids, arrays, strict=True):
+        if not np.all(np.isfinite(a)):
+            raise DataError(f"{where}: row {sid}: field {name}: non-finite predictions")
+
+
+def filter_pseudo_labels(
+    hulls: HullSet,
+    categories: list[str],
+    keypoints_2d: list[np.ndarray],
+    keypoints_3d: list[np.ndarray],
+    labels: np.ndarray,
+    certain: np.ndarray,
+    sample_ids: list[str],
+    use_mc: bool = True,
+    use_visibility: bool = True,
+    use_agreement: bool = True,
+    occlusion_threshold: float = 0.5,
+    where: str = "mc",
+) -> FilterOutput:
+    """Segmentation pseudo-labels L_E: MC certainty, visibility with depth reversal, plane
+    agreement (paper sec. 4.1). Per sample ``keypoints_2d[i]`` ``(k_z, 2)`` and
+    ``keypoints_3d[i]`` ``(k_z, 3)`` pixels; ``labels``/``certain`` ``(N, H, W)``."""
+    _check_finite("keypoints_2d", keypoints_2d, sample_ids, where)
+    _check_finite("keypoints_3d", keypoints_3d, sample_ids, where)
+    n, h, w = labels.shape
+    out_labels = np.full((n, h, w), 255, np.uint8)
+    direction = np.ones(n, np.int8)
+    agreement = np.zeros((n, 2), np.float32)
+    visible: list[np.ndarray] = [np.zeros(0, bool)] * n
+    cats = np.asarray(categories)
+    for cat in hulls.category_names:
+        rows = np.flatnonzero(cats == cat)
+        if len(rows) == 0:
+            continue
+        planes = hulls[cat].local_planes()
+        offset = hulls.class_offset(cat)
+        kp2 = np.stack([keypoints_2d[i] for i in rows]).astype(np.float64)
+        kp3 = np.stack([keypoints_3d[i] for i in rows]).astype(np.float64)
+        vis = estimate_visibility(kp3, planes, offset, labels[rows], certain[rows],
+                                  threshold=occlusion_threshold)
+        mc = MCResult(labels[rows], np.zeros_like(labels[rows]), np.zeros((len(rows), h, w), np.float32),
+                      certain[rows], np.zeros((len(rows), h, w), np.float32))
+        pl = make_pseudo_labels(mc, kp2, vis.depths, vis.plane_visible, planes, offset, h, w,
+                                use_mc=use_mc, use_visibility=use_visibility,
+                                use_agreement=use_agreement)
+        out_labels[rows] = pl.labels
+        direction[rows] = vis.direction
+        agreement[rows] = vis.agreement.astype(np.float32)
+        for j, i in enumerate(rows):
+            visible[i] = vis.plane_visible[j]
+    return FilterOutput(out_labels, direction, visible, agreement)
+
+
+def search_targets(
+    hulls: HullSet,
+    categories: list[str],
+    keypoints_2d: list[np.ndarray],
+    keypoints_3d: list[np.ndarray],
+    direction: np.ndarray,
+    pseudo_labels: np.ndarray,
+    sample_ids: list[str],
+    n_candidates: int,
+    sigma: float,
+    seed: int,
+    enabled: bool = True,
+    where: str = "mc",
+) -> SearchOutput:
+    """2D pseudo-targets by the exploration-exploitation search (paper sec. 4.2, eqs. 6-8);
+    ``sigma`` in normalised coordinates. ``enabled=False`` gives plain self-training (the
+    target is the prediction itself)."""
+    _check_finite("keypoints_2d", keypoints_2d, sample_ids, where)
+    _check_finite("keypoints_3d", keypoints_3d, sample_ids, where)
+    n, h, w = pseudo_labels.shape
+    res: dict[str, list] = {k: [None] * n for k in SearchOutput._fields}
+    cats = np.asarray(categories)
+    for cat in hulls.category_names:
+        rows = np.flatnonzero(cats == cat)
+        if len(rows) == 0:
+            continue
+        kp2 = np.stack([keypoints_2d[i] for i in rows]).astype(np.float64)
+        if enabled:
+            kp3 = np.stack([keypoints_3d[i] for i in rows]).astype(np.float64)
+            depths = direction[rows, None].astype(np.float64) * kp3[..., 2]
+            r = search_pseudo_targets(
+                kp2, depths, pseudo_labels[rows], hulls[cat].local_planes(),
+                hulls.class_offset(cat), n_candidates=n_candidates, sigma_px=sigma * w,
+                rng=category_rng(seed, "search", cat),
+            )
+            parts = (r.targets, r.chosen_plane, r.chosen_candidate, r.iou, r.moved)
+        else:
+            k = kp2.shape[1]
+            parts = (kp2.astype(np.float32), np.full((len(rows), k), -1, np.int16),
+                     np.full((len(rows), k), -1, np.int16), np.full((len(rows), k), np.nan, np.float32),
+                     np.zeros((len(rows), k), bool))
+        for name, arr in zip(SearchOutput._fields, parts, strict=True):
+            for j, i in enumerate(rows):
+                res[name][i] = arr[j]
+    return SearchOutput(**res)

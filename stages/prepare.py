@@ -1,0 +1,72 @@
+"""``pph prepare``: write ``data/prepared/train.parquet`` and ``test.parquet``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from pipeline.errors import UserError
+from pipeline.hulls import load_hulls
+from stages.common import ParamsOpt, SetOpt, config_from, user_errors
+from stages.config import Config, DataSection, as_dict
+
+
+def hulls_for(data: DataSection):
+    """The hull set of the run, restricted to ``data.categories`` when given."""
+    hulls = load_hulls(data.hulls)
+    if data.categories:
+        unknown = [c for c in data.categories if c not in hulls.categories]
+        if unknown:
+            raise UserError(
+                f"data.categories: {unknown[0]!r} is not in hull set {hulls.name!r} "
+                f"(has {', '.join(hulls.category_names)})"
+            )
+        hulls = hulls.select(data.categories)
+    return hulls
+
+
+def synth_config(cfg: Config):
+    """``data.synth`` and ``data.image_size`` as a :class:`pipeline.synth.SynthConfig`."""
+    from pipeline.synth import SynthConfig
+
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in as_dict(cfg.data.synth).items()}
+    try:
+        return SynthConfig(image_size=cfg.data.image_size, **values)
+    except ValueError as exc:
+        raise UserError(f"data.synth: {exc}") from None
+
+
+@user_errors
+def command(
+    params: ParamsOpt = Path("params.yaml"),
+    set_: SetOpt = None,
+    out: Annotated[Path, typer.Option(help="output directory")] = Path("data/prepared"),
+) -> None:
+    """Generate (synthetic) or convert (pascal3d) the dataset into the prepared schema."""
+    from pipeline.data.prepared import write_prepared
+
+    cfg = config_from(params, set_)
+    d = cfg.data
+    if not 0.0 < d.labeled_fraction <= 1.0:
+        raise UserError(f"{params}: data.labeled_fraction: expected a value in (0, 1], got {d.labeled_fraction}")
+    hulls = hulls_for(d)
+    if d.source == "synthetic":
+        from pipeline.data.synthetic import synthetic_records
+
+        sc = synth_config(cfg)
+        train = synthetic_records(hulls, "train", d.n_train_per_category, d.seed, sc, d.labeled_fraction)
+        test = synthetic_records(hulls, "test", d.n_test_per_category, d.seed, sc)
+    else:
+        from pipeline.data.pascal3d import pascal3d_records
+
+        p = d.pascal3d
+        train = pascal3d_records(hulls, "train", p, d.image_size, d.labeled_fraction, d.seed)
+        test = pascal3d_records(hulls, "test", p, d.image_size, None, d.seed)
+    write_prepared(out / "train.parquet", train, hulls, d.image_size, d.source)
+    write_prepared(out / "test.parquet", test, hulls, d.image_size, d.source)
+    n_train = sum(len(r.sample_ids) for r in train)
+    n_lab = sum(int(r.is_labeled.sum()) for r in train)
+    n_test = sum(len(r.sample_ids) for r in test)
+    typer.echo(f"prepared {n_train} train ({n_lab} labeled) and {n_test} test samples in {out}")
