@@ -21,12 +21,12 @@ setup: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest
 
-# `make repro PROFILE=tiny` writes the untracked params.local.yaml naming the profile,
-# which every stage reads on top of params.yaml; then runs the DAG.
+# `make repro` runs the DAG on params.yaml (the default profile); `make repro PROFILE=tiny`
+# runs it as a DVC experiment with profiles/tiny.yaml's values (dvc exp run -S ...).
+# Then the artifacts are pushed to the default DVC remote (a local directory, see README).
 repro: $(STAMP)
-	$(BIN)/python -m stages.select_profile $(PROFILE)
-	PATH=$(abspath $(BIN)):$$PATH $(BIN)/dvc repro
-	PATH=$(abspath $(BIN)):$$PATH $(BIN)/dvc push -q || echo "dvc push failed: artifacts stay in the local cache"
+	PATH=$(abspath $(BIN)):$$PATH $(BIN)/python -m stages.profile $(PROFILE)
+	PATH=$(abspath $(BIN)):$$PATH $(BIN)/dvc push -q
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.run_all
