@@ -7,7 +7,7 @@
 #   torchrun --nproc_per_node 8 -m stages.cli train ...   (see README, "Scaling out").
 stages:
   prepare:
-    cmd: pph prepare --out data/prepared
+    cmd: python -m stages.cli prepare --out data/prepared
     deps:
       - stages/prepare.py
       - pipeline/data/prepared.py
@@ -25,7 +25,7 @@ stages:
 
   baseline:
     cmd: >-
-      pph evaluate -r baseline --baseline --no-progress
+      python -m stages.cli evaluate -r baseline --baseline --no-progress
       --metrics-out reports/baseline/metrics.json
       --predictions-out data/baseline/predictions.parquet
     deps:
@@ -43,7 +43,7 @@ stages:
 
   train_r0:
     cmd: >-
-      pph train -r r0 --no-progress --out models/r0/model.pt
+      python -m stages.cli train -r r0 --no-progress --out models/r0/model.pt
       --curve reports/r0/train_log.csv
     deps:
       - stages/train.py
@@ -68,7 +68,7 @@ stages:
 
   evaluate_r0:
     cmd: >-
-      pph evaluate -r r0 --no-progress --model models/r0/model.pt
+      python -m stages.cli evaluate -r r0 --no-progress --model models/r0/model.pt
       --metrics-out reports/r0/metrics.json --predictions-out data/r0/predictions.parquet
     deps:
       - stages/evaluate.py
@@ -95,7 +95,7 @@ stages:
     foreach: ${recursions}
     do:
       cmd: >-
-        pph infer -r ${key} --no-progress --model models/${item.prev}/model.pt
+        python -m stages.cli infer -r ${key} --no-progress --model models/${item.prev}/model.pt
         --out data/${key}/mc
       deps:
         - stages/infer.py
@@ -120,7 +120,7 @@ stages:
     foreach: ${recursions}
     do:
       cmd: >-
-        pph filter -r ${key} --no-progress --mc data/${key}/mc --out data/${key}/filtered
+        python -m stages.cli filter -r ${key} --no-progress --mc data/${key}/mc --out data/${key}/filtered
         --metrics-out reports/${key}/filter.json
       deps:
         - stages/filter.py
@@ -143,7 +143,7 @@ stages:
     foreach: ${recursions}
     do:
       cmd: >-
-        pph search -r ${key} --no-progress --mc data/${key}/mc --labels data/${key}/filtered
+        python -m stages.cli search -r ${key} --no-progress --mc data/${key}/mc --labels data/${key}/filtered
         --out data/${key}/targets --metrics-out reports/${key}/search.json
       deps:
         - stages/search.py
@@ -166,7 +166,7 @@ stages:
     foreach: ${recursions}
     do:
       cmd: >-
-        pph train -r ${key} --no-progress --init models/${item.prev}/model.pt
+        python -m stages.cli train -r ${key} --no-progress --init models/${item.prev}/model.pt
         --labels data/${key}/filtered --targets data/${key}/targets
         --out models/${key}/model.pt --curve reports/${key}/train_log.csv
       deps:
@@ -197,7 +197,7 @@ stages:
     foreach: ${recursions}
     do:
       cmd: >-
-        pph evaluate -r ${key} --no-progress --model models/${key}/model.pt
+        python -m stages.cli evaluate -r ${key} --no-progress --model models/${key}/model.pt
         --metrics-out reports/${key}/metrics.json
         --predictions-out data/${key}/predictions.parquet
       deps:
@@ -225,7 +225,7 @@ stages:
     # Depends on the whole data/ directory, i.e. on every stage writing below it (every
     # recursion's mc/filtered/targets and each evaluate's predictions, which are written
     # together with reports/<rK>/metrics.json), whatever the number of recursions.
-    cmd: pph report --no-progress --out reports
+    cmd: python -m stages.cli report --no-progress --out reports
     deps:
       - stages/report.py
       - pipeline/reporting.py
@@ -246,4 +246,4 @@ stages:
       - reports/recursions.csv:
           cache: false
           x: recursion
-          y: [mpjpe, l2_all]
+          y: mpjpe
