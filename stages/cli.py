@@ -1,25 +1,29 @@
-"""The ``pph`` command: one sub-command per DVC stage, plus tools (hulls, show, labels)."""
+"""The ``pph`` command: one sub-command per DVC stage, plus tools (hulls, show, labels).
+
+Stage modules import torch, numba and friends; to keep each DVC stage's start-up short only
+the module of the sub-command being run is imported (all of them for ``--help``).
+"""
 
 from __future__ import annotations
 
+import importlib
+import sys
+
 import typer
 
-from stages import hulls
+COMMANDS = ("hulls", "prepare", "show", "train", "evaluate", "infer", "filter", "search",
+            "report", "labels")
 
 app = typer.Typer(
     help="Piecewise Planar Hulls: semi-supervised 3D shape and pose, as a DVC pipeline.",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
 )
-app.add_typer(hulls.app, name="hulls")
 
 
-def _register() -> None:
-    """Stage commands live in their own modules; each exposes ``command``."""
-    import importlib
-
-    for name in ("prepare", "show", "train", "evaluate", "infer", "filter", "search", "report",
-                 "labels"):
+def _register(names: tuple[str, ...]) -> None:
+    """Each stage module exposes ``command`` (a single command) or ``app`` (a group)."""
+    for name in names:
         try:
             module = importlib.import_module(f"stages.{name}")
         except ModuleNotFoundError as exc:
@@ -32,7 +36,8 @@ def _register() -> None:
             app.command(name)(module.command)
 
 
-_register()
+_wanted = next((a for a in sys.argv[1:] if not a.startswith("-")), None)
+_register((_wanted,) if _wanted in COMMANDS else COMMANDS)
 
 if __name__ == "__main__":
     app()
