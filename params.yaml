@@ -55,7 +55,9 @@ model:
   detach_lifter_input: false
 
 train:
-  epochs: 30
+  epochs: 30                 # recursion 0
+  recursion_epochs: 3        # each recursion r > 0, fine-tuning the previous model
+  steps_per_epoch: 0         # 0: one pass over the samples used
   batch_size: 32
   unlabeled_fraction: 0.5
   lr: 0.001

@@ -53,6 +53,7 @@ class TrainArgs:
     lr: float
     weight_decay: float
     lr_decay_epochs: tuple[int, ...] = ()
+    steps_per_epoch: int = 0  # 0: one pass over all samples used
     weights: LossWeights = field(default_factory=LossWeights)
     w_unlabeled: float = 1.0
     seed: int = 0
@@ -61,15 +62,17 @@ class TrainArgs:
 
 
 def epoch_batches(
-    is_labeled: np.ndarray, batch_size: int, unlabeled_fraction: float, seed: int, epoch: int
+    is_labeled: np.ndarray, batch_size: int, unlabeled_fraction: float, seed: int, epoch: int,
+    steps: int = 0,
 ) -> list[np.ndarray]:
-    """Index batches of one epoch; every batch mixes both kinds when both exist."""
+    """Index batches of one epoch (``steps`` of them, or one pass when 0); every batch mixes
+    both kinds when both exist."""
     rng = np.random.default_rng([seed, epoch, 7919])
     lab, unl = np.flatnonzero(is_labeled), np.flatnonzero(~is_labeled)
     n = len(lab) + len(unl)
     if n == 0:
         return []
-    n_batches = math.ceil(n / batch_size)
+    n_batches = steps if steps > 0 else math.ceil(n / batch_size)
     if len(lab) and len(unl):
         n_unl = min(max(1, round(batch_size * unlabeled_fraction)), batch_size - 1)
     else:
@@ -146,7 +149,7 @@ def train(
         torch.manual_seed(args.seed * 100003 + epoch)
         model.train()
         batches = epoch_batches(data.is_labeled, args.batch_size, args.unlabeled_fraction,
-                                args.seed, epoch)
+                                args.seed, epoch, args.steps_per_epoch)
         sums: dict[str, float] = {}
         bar = tqdm(batches, desc=f"epoch {epoch + 1}/{args.epochs}", disable=not progress,
                    leave=False)
@@ -162,8 +165,8 @@ def train(
             scaler.step(optimizer)
             scaler.update()
             for k, v in terms.items():
-                sums[k] = sums.get(k, 0.0) + float(v)
-            sums["loss_total"] = sums.get("loss_total", 0.0) + float(total)
+                sums[k] = sums.get(k, 0.0) + float(v.detach())
+            sums["loss_total"] = sums.get("loss_total", 0.0) + float(total.detach())
             bar.set_postfix({k.replace("loss_", ""): f"{v:.3f}" for k, v in terms.items()})
         log = {"epoch": epoch + 1, "lr": lr_at(args, epoch)}
         log |= {k: v / max(len(batches), 1) for k, v in sums.items()}

@@ -56,10 +56,11 @@ def resolve_device(name: str) -> str:
     return name
 
 
-def build_train_args(cfg: Config) -> TrainArgs:
+def build_train_args(cfg: Config, recursion: str = "r0") -> TrainArgs:
     t = cfg.train
     return TrainArgs(
-        epochs=t.epochs,
+        epochs=t.epochs if recursion == "r0" else t.recursion_epochs,
+        steps_per_epoch=t.steps_per_epoch,
         batch_size=t.batch_size,
         unlabeled_fraction=t.unlabeled_fraction,
         lr=t.lr,

@@ -21,6 +21,11 @@ app = typer.Typer(
 )
 
 
+@app.callback()
+def main() -> None:
+    """Stage commands take --params FILE and repeatable --set section.key=value."""
+
+
 def _register(names: tuple[str, ...]) -> None:
     """Each stage module exposes ``command`` (a single command) or ``app`` (a group)."""
     for name in names:

@@ -86,7 +86,7 @@ def command(
         trainset = concat(trainset, unlabeled_trainset(prepared, hulls, targets_px, pseudo))
         inputs += [labels, targets]
     model_args = build_model_args(cfg, hulls)
-    train_args = build_train_args(cfg)
+    train_args = build_train_args(cfg, recursion)
     torch.manual_seed(cfg.train.seed)
     model = build_model(model_args)
     if init is not None and not cfg.train.fresh_start_each_recursion:
@@ -124,13 +124,13 @@ def command(
 
     n_lab = int(trainset.is_labeled.sum())
     typer.echo(f"train {recursion}: {n_lab} labeled + {len(trainset) - n_lab} unlabeled samples, "
-               f"{cfg.train.epochs} epochs on {train_args.device}")
+               f"{train_args.epochs} epochs on {train_args.device}")
     train(model, trainset, train_args, optimizer, start_epoch=start, on_epoch_end=on_epoch_end,
           progress=progress)
     write_curve(curve, logs)
     save_checkpoint(out, {
         "model_args": as_dict(model_args), "config": config, "recursion": recursion,
-        "epochs": cfg.train.epochs, "model": {k: v.cpu() for k, v in model.state_dict().items()},
+        "epochs": train_args.epochs, "model": {k: v.cpu() for k, v in model.state_dict().items()},
     })
     resume_path.unlink(missing_ok=True)
     last = logs[-1] if logs else {}

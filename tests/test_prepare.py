@@ -1,0 +1,90 @@
+"""The prepare stage: schema, labeled split (nested across fractions), determinism."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from pipeline.data.prepared import SCHEMA, SCHEMA_VERSION, load_prepared
+from pipeline.data.split import choose_labeled
+from pipeline.errors import UserError
+from pipeline.hulls import load_hulls
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = ["--set", "data.n_train_per_category=12", "--set", "data.n_test_per_category=4"]
+
+
+def prepare(out: Path, *extra: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "stages.cli", "prepare", "--params", str(ROOT / "params.yaml"),
+         *SMALL, *extra, "--out", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )
+
+
+@pytest.fixture(scope="module")
+def prepared(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("prepared")
+    res = prepare(out)
+    assert res.returncode == 0, res.stderr
+    return out
+
+
+def test_schema_and_metadata(prepared):
+    for split in ("train", "test"):
+        f = pq.ParquetFile(prepared / f"{split}.parquet")
+        assert f.schema_arrow.remove_metadata().equals(SCHEMA)
+        meta = f.schema_arrow.metadata
+        assert meta[b"pph.schema"] == b"prepared"
+        assert meta[b"pph.schema_version"] == str(SCHEMA_VERSION).encode()
+
+
+def test_contents_are_consistent(prepared):
+    hulls = load_hulls("synthetic")
+    train = load_prepared(prepared / "train.parquet", hulls)
+    test = load_prepared(prepared / "test.parquet", hulls)
+    assert len(train) == 12 * 5 and len(test) == 4 * 5
+    assert set(train.split) == {"train"} and test.is_labeled.all()
+    assert len(set(train.sample_ids) | set(test.sample_ids)) == len(train) + len(test)
+    for ci, cat in enumerate(hulls.category_names):
+        rows = train.category_index == ci
+        assert rows.sum() == 12
+        assert train.is_labeled[rows].sum() == 2  # ceil(0.1 * 12)
+        outside = ~hulls.class_mask(cat)
+        assert not train.defined[rows][:, outside].any()
+        seg = np.unique(train.segmentation[rows])
+        sl = hulls.plane_slice(cat)
+        assert set(seg.tolist()) <= {0, *range(sl.start + 1, sl.stop + 1)}
+    np.testing.assert_allclose(train.keypoints_2d, train.keypoints_3d[..., :2], atol=1e-4)
+
+
+def test_deterministic(prepared, tmp_path):
+    res = prepare(tmp_path)
+    assert res.returncode == 0, res.stderr
+    for split in ("train", "test"):
+        assert (tmp_path / f"{split}.parquet").read_bytes() == (prepared / f"{split}.parquet").read_bytes()
+
+
+def test_labeled_subsets_are_nested():
+    for cat in ("car", "sofa"):
+        previous = np.zeros(200, bool)
+        for frac in (0.05, 0.1, 0.5, 1.0):
+            cur = choose_labeled(200, frac, 7, cat)
+            assert cur.sum() == int(np.ceil(frac * 200))
+            assert not (previous & ~cur).any()
+            previous = cur
+
+
+@pytest.mark.parametrize("fraction", [0.0, 1.5, -0.1])
+def test_bad_labeled_fraction(fraction, tmp_path):
+    with pytest.raises(UserError, match="labeled_fraction"):
+        choose_labeled(10, fraction, 0, "car")
+    res = prepare(tmp_path, "--set", f"data.labeled_fraction={fraction}")
+    assert res.returncode == 2
+    assert "labeled_fraction" in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "train.parquet").exists()
