@@ -88,3 +88,19 @@ def test_bad_labeled_fraction(fraction, tmp_path):
     assert res.returncode == 2
     assert "labeled_fraction" in res.stderr and "Traceback" not in res.stderr
     assert not (tmp_path / "train.parquet").exists()
+
+
+def test_show_writes_a_grid(prepared, tmp_path):
+    import cv2
+
+    out = tmp_path / "samples.png"
+    res = subprocess.run(
+        [sys.executable, "-m", "stages.cli", "show", "--params", str(ROOT / "params.yaml"), *SMALL,
+         "--data", str(prepared / "train.parquet"), "--out", str(out), "--per-category", "2"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )
+    assert res.returncode == 0, res.stderr
+    img = cv2.imread(str(out))
+    # 5 categories x (2 samples x 2 tiles) of 64 * 4 px, plus 2 px padding
+    assert img.shape == (5 * 258 + 2, 4 * 258 + 2, 3)
+    assert img.std() > 10

@@ -1,0 +1,90 @@
+"""MC-dropout inference: segmentation-branch-only repetition vs N_D full forward passes.
+
+The paper's MC step needs N_D stochastic segmentations per unlabeled image. Running the whole
+network N_D times repeats the backbone, transformer and lifter for nothing; ``mc_predict``
+runs them once and repeats only T_S, with the N_D passes batched in one tensor. Both sides are
+timed in one run on the same images and model (default profile's network, 64 x 64, N_D = 50,
+2 threads: the default profile's setting). Goal: at least 5x faster.
+
+Run as ``python -m benchmarks.bench_infer [--quick]``; writes ``reports/bench/infer.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pipeline.engine import mc_predict
+from pipeline.hulls import load_hulls
+from pipeline.nets import build_model
+from stages.build import build_model_args
+from stages.config import load_config
+
+ROOT = Path(__file__).resolve().parents[1]
+REPORT = ROOT / "reports" / "bench" / "infer.json"
+GOAL = 5.0
+
+
+@torch.no_grad()
+def full_passes(model, images: np.ndarray, class_mask: np.ndarray, n_dropout: int, batch: int):
+    """Reference: N_D complete forward passes with dropout on (what MC dropout costs naively)."""
+    model.eval()
+    model.set_mc_dropout(True)
+    for start in range(0, len(images), batch):
+        x = torch.from_numpy(images[start:start + batch]).permute(0, 3, 1, 2).float() / 255.0
+        cm = torch.from_numpy(class_mask[start:start + batch])
+        for _ in range(n_dropout):
+            model(x, cm)
+    model.set_mc_dropout(False)
+
+
+def run(quick: bool = False) -> dict:
+    torch.set_num_threads(2)
+    cfg = load_config(ROOT / "params.yaml")
+    hulls = load_hulls(cfg.data.hulls)
+    torch.manual_seed(0)
+    model = build_model(build_model_args(cfg, hulls))
+    n_images = 8 if quick else 32
+    n_dropout = cfg.infer.n_dropout
+    rng = np.random.default_rng(0)
+    images = rng.integers(0, 256, (n_images, cfg.data.image_size, cfg.data.image_size, 3), np.uint8)
+    cat = hulls.category_names[0]
+    class_mask = np.repeat(hulls.class_mask(cat)[None], n_images, 0)
+    mc_predict(model, images[:2], class_mask[:2], 4, 0.05, 2, progress=False)  # warm-up
+    t0 = time.perf_counter()
+    mc_predict(model, images, class_mask, n_dropout, cfg.infer.alpha, cfg.infer.batch_size,
+               progress=False)
+    t_mc = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    full_passes(model, images, class_mask, n_dropout, cfg.infer.batch_size)
+    t_full = time.perf_counter() - t0
+    return {
+        "benchmark": "infer", "machine": platform.processor() or platform.machine(),
+        "threads": torch.get_num_threads(), "images": n_images, "n_dropout": n_dropout,
+        "mc_predict_s_per_image": t_mc / n_images,
+        "full_passes_s_per_image": t_full / n_images,
+        "speedup": t_full / t_mc, "goal_speedup": GOAL, "goal_met": t_full / t_mc >= GOAL,
+        "note": "mc_predict includes the Welch test; the reference does not",
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    r = run(parser.parse_args(argv).quick)
+    print(f"MC inference, N_D={r['n_dropout']}, {r['images']} images, {r['threads']} threads")
+    print(f"  segmentation-only repetition (mc_predict): {r['mc_predict_s_per_image'] * 1e3:8.1f} ms/image")
+    print(f"  N_D full forward passes (reference):       {r['full_passes_s_per_image'] * 1e3:8.1f} ms/image")
+    print(f"  speed-up {r['speedup']:.1f}x (goal >= {GOAL}x: {'met' if r['goal_met'] else 'NOT met'})")
+    REPORT.parent.mkdir(parents=True, exist_ok=True)
+    REPORT.write_text(json.dumps(r, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,36 @@
+"""``make bench``: every benchmark, each beside its reference, in one run.
+
+Prints each benchmark's table and writes ``reports/bench/<name>.json`` plus
+``reports/bench/all.json``. ``--quick`` for a fast smoke run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+from pathlib import Path
+
+BENCHES = ("bench_raster", "bench_synth", "bench_welch", "bench_search", "bench_infer")
+OUT = Path(__file__).resolve().parents[1] / "reports" / "bench"
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    args = parser.parse_args(argv)
+    results = {}
+    for name in BENCHES:
+        print(f"\n== {name} ==", flush=True)
+        module = importlib.import_module(f"benchmarks.{name}")
+        module.main(["--quick"] if args.quick else [])
+        path = OUT / f"{name.removeprefix('bench_')}.json"
+        if path.is_file():
+            results[name] = json.loads(path.read_text())
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "all.json").write_text(json.dumps(results, indent=2) + "\n")
+    print(f"\nwrote {OUT / 'all.json'}")
+
+
+if __name__ == "__main__":
+    main()
