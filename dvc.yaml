@@ -12,6 +12,7 @@ stages:
       - stages/prepare.py
       - pipeline/data/prepared.py
       - pipeline/data/synthetic.py
+      - pipeline/data/pascal3d.py
       - pipeline/data/split.py
       - pipeline/data/png.py
       - pipeline/data/parquet.py

@@ -62,8 +62,10 @@ def command(
         from pipeline.data.pascal3d import pascal3d_records
 
         p = d.pascal3d
-        train = pascal3d_records(hulls, "train", p, d.image_size, d.labeled_fraction, d.seed)
-        test = pascal3d_records(hulls, "test", p, d.image_size, None, d.seed)
+        train = pascal3d_records(hulls, p.train_json, p.image_root, "train", d.image_size,
+                                 p.bbox_enlarge, p.missing_images, d.labeled_fraction, d.seed)
+        test = pascal3d_records(hulls, p.val_json, p.image_root, "test", d.image_size,
+                                p.bbox_enlarge, p.missing_images, None, d.seed)
     write_prepared(out / "train.parquet", train, hulls, d.image_size, d.source)
     write_prepared(out / "test.parquet", test, hulls, d.image_size, d.source)
     n_train = sum(len(r.sample_ids) for r in train)
