@@ -75,5 +75,7 @@ def build_train_args(cfg: Config, recursion: str = "r0") -> TrainArgs:
 
 
 def set_threads(cfg: Config) -> None:
+    """A fixed thread count: with the seed, it makes CPU results reproducible on one machine
+    (checked by the forced-rerun test). ``torch.use_deterministic_algorithms`` is not needed on
+    CPU and costs seconds of imports per stage."""
     torch.set_num_threads(max(1, cfg.train.num_threads))
-    torch.use_deterministic_algorithms(True, warn_only=True)
