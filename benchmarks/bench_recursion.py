@@ -1,0 +1,75 @@
+"""Wall time of one recursion's stages on the current profile, and the share of ``search``.
+
+The paper's stated limitation is that its pseudo-target generation is slow. This runs the
+stage commands of recursion ``r1`` exactly as ``dvc.yaml`` spells them (infer, filter, search,
+train, evaluate), on the artifacts of a finished ``dvc repro`` (``data/prepared``,
+``models/r0``), writing into a temporary directory, and times each. Goal: ``search`` takes at
+most 10 % of the recursion's wall time.
+
+Run after ``make repro``: ``python -m benchmarks.bench_recursion``; writes
+``reports/bench/recursion.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+REPORT = ROOT / "reports" / "bench" / "recursion.json"
+GOAL_SHARE = 0.10
+
+
+def stage_commands(tmp: Path) -> list[tuple[str, list[str]]]:
+    cli = [sys.executable, "-m", "stages.cli"]
+    return [
+        ("infer", [*cli, "infer", "-r", "r1", "--no-progress", "--model", "models/r0/model.pt",
+                   "--out", str(tmp / "mc")]),
+        ("filter", [*cli, "filter", "-r", "r1", "--no-progress", "--mc", str(tmp / "mc"),
+                    "--out", str(tmp / "filtered"), "--metrics-out", str(tmp / "filter.json")]),
+        ("search", [*cli, "search", "-r", "r1", "--no-progress", "--mc", str(tmp / "mc"),
+                    "--labels", str(tmp / "filtered"), "--out", str(tmp / "targets"),
+                    "--metrics-out", str(tmp / "search.json")]),
+        ("train", [*cli, "train", "-r", "r1", "--no-progress", "--init", "models/r0/model.pt",
+                   "--labels", str(tmp / "filtered"), "--targets", str(tmp / "targets"),
+                   "--out", str(tmp / "model.pt"), "--curve", str(tmp / "curve.csv")]),
+        ("evaluate", [*cli, "evaluate", "-r", "r1", "--no-progress", "--model",
+                      str(tmp / "model.pt"), "--metrics-out", str(tmp / "metrics.json"),
+                      "--predictions-out", str(tmp / "predictions.parquet")]),
+    ]
+
+
+def run(quick: bool = False) -> dict:
+    if not (ROOT / "models" / "r0" / "model.pt").is_file():
+        raise SystemExit("bench_recursion: run `make repro` first (needs models/r0/model.pt)")
+    times = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, cmd in stage_commands(Path(tmp)):
+            t0 = time.perf_counter()
+            subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
+            times[name] = time.perf_counter() - t0
+    total = sum(times.values())
+    return {"benchmark": "recursion", "stage_seconds": times, "total_seconds": total,
+            "search_share": times["search"] / total, "goal_share": GOAL_SHARE,
+            "goal_met": times["search"] / total <= GOAL_SHARE}
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="accepted for the aggregate runner")
+    r = run(parser.parse_args(argv).quick)
+    for name, t in r["stage_seconds"].items():
+        print(f"  {name:9s} {t:8.1f} s")
+    print(f"  total     {r['total_seconds']:8.1f} s; search share {r['search_share']:.1%} "
+          f"(goal <= {GOAL_SHARE:.0%}: {'met' if r['goal_met'] else 'NOT met'})")
+    REPORT.parent.mkdir(parents=True, exist_ok=True)
+    REPORT.write_text(json.dumps(r, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
