@@ -37,8 +37,8 @@ def full_passes(model, images: np.ndarray, class_mask: np.ndarray, n_dropout: in
     model.eval()
     model.set_mc_dropout(True)
     for start in range(0, len(images), batch):
-        x = torch.from_numpy(images[start:start + batch]).permute(0, 3, 1, 2).float() / 255.0
-        cm = torch.from_numpy(class_mask[start:start + batch])
+        x = torch.from_numpy(images[start : start + batch]).permute(0, 3, 1, 2).float() / 255.0
+        cm = torch.from_numpy(class_mask[start : start + batch])
         for _ in range(n_dropout):
             model(x, cm)
     model.set_mc_dropout(False)
@@ -58,18 +58,24 @@ def run(quick: bool = False) -> dict:
     class_mask = np.repeat(hulls.class_mask(cat)[None], n_images, 0)
     mc_predict(model, images[:2], class_mask[:2], 4, 0.05, 2, progress=False)  # warm-up
     t0 = time.perf_counter()
-    mc_predict(model, images, class_mask, n_dropout, cfg.infer.alpha, cfg.infer.batch_size,
-               progress=False)
+    mc_predict(
+        model, images, class_mask, n_dropout, cfg.infer.alpha, cfg.infer.batch_size, progress=False
+    )
     t_mc = time.perf_counter() - t0
     t0 = time.perf_counter()
     full_passes(model, images, class_mask, n_dropout, cfg.infer.batch_size)
     t_full = time.perf_counter() - t0
     return {
-        "benchmark": "infer", "machine": platform.processor() or platform.machine(),
-        "threads": torch.get_num_threads(), "images": n_images, "n_dropout": n_dropout,
+        "benchmark": "infer",
+        "machine": platform.processor() or platform.machine(),
+        "threads": torch.get_num_threads(),
+        "images": n_images,
+        "n_dropout": n_dropout,
         "mc_predict_s_per_image": t_mc / n_images,
         "full_passes_s_per_image": t_full / n_images,
-        "speedup": t_full / t_mc, "goal_speedup": GOAL, "goal_met": t_full / t_mc >= GOAL,
+        "speedup": t_full / t_mc,
+        "goal_speedup": GOAL,
+        "goal_met": t_full / t_mc >= GOAL,
         "note": "mc_predict includes the Welch test; the reference does not",
     }
 
@@ -79,9 +85,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--quick", action="store_true")
     r = run(parser.parse_args(argv).quick)
     print(f"MC inference, N_D={r['n_dropout']}, {r['images']} images, {r['threads']} threads")
-    print(f"  segmentation-only repetition (mc_predict): {r['mc_predict_s_per_image'] * 1e3:8.1f} ms/image")
-    print(f"  N_D full forward passes (reference):       {r['full_passes_s_per_image'] * 1e3:8.1f} ms/image")
-    print(f"  speed-up {r['speedup']:.1f}x (goal >= {GOAL}x: {'met' if r['goal_met'] else 'NOT met'})")
+    mc_ms, full_ms = r["mc_predict_s_per_image"] * 1e3, r["full_passes_s_per_image"] * 1e3
+    print(f"  segmentation-only repetition (mc_predict): {mc_ms:8.1f} ms/image")
+    print(f"  N_D full forward passes (reference):       {full_ms:8.1f} ms/image")
+    print(
+        f"  speed-up {r['speedup']:.1f}x (goal >= {GOAL}x: {'met' if r['goal_met'] else 'NOT met'})"
+    )
     REPORT.parent.mkdir(parents=True, exist_ok=True)
     REPORT.write_text(json.dumps(r, indent=2) + "\n")
 

@@ -1,17 +1,23 @@
 """Atomic artifacts: write to a temporary sibling, then rename into place.
 
-A stage that fails or is killed mid-write leaves at most a ``.tmp-*`` sibling (which DVC
-does not track and the next write replaces), never a half-written artifact at the output path.
+A stage that fails or is killed mid-write leaves at most a ``.<name>.tmp-<pid>-*`` (or, for a
+directory being replaced, ``.<name>.old-<pid>``) sibling, never a half-written artifact at the
+output path. Such leftovers are ignored by DVC (``.dvcignore``) and removed by the next write
+of the same path once their writer process is gone.
 """
 
 from __future__ import annotations
 
 import contextlib
+import glob
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+
+_LEFTOVER = re.compile(r"\.(?P<name>.+)\.(?:tmp|old)-(?P<pid>\d+)(?:-.*)?")
 
 
 def _fsync_dir(path: Path) -> None:
@@ -23,12 +29,42 @@ def _fsync_dir(path: Path) -> None:
             os.close(fd)
 
 
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs on this host (a leftover's writer may still be writing)."""
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except PermissionError:  # exists, owned by someone else
+        return True
+    except (ProcessLookupError, OverflowError):
+        return False
+    return True
+
+
+def remove_leftovers(path: str | Path) -> list[Path]:
+    """Remove the temporary siblings of ``path`` whose writer process no longer runs."""
+    path = Path(path)
+    removed = []
+    for sibling in path.parent.glob(f".{glob.escape(path.name)}.*-*"):
+        m = _LEFTOVER.fullmatch(sibling.name)
+        if m is None or m["name"] != path.name or _alive(int(m["pid"])):
+            continue
+        if sibling.is_dir() and not sibling.is_symlink():
+            shutil.rmtree(sibling, ignore_errors=True)
+        else:
+            sibling.unlink(missing_ok=True)
+        removed.append(sibling)
+    return removed
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary file path next to ``path``; on success rename it onto ``path``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
+    remove_leftovers(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-{os.getpid()}-", dir=path.parent)
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -47,7 +83,8 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
     """Yield a temporary directory next to ``path``; on success it replaces ``path`` whole."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp_path = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
+    remove_leftovers(path)
+    tmp_path = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-{os.getpid()}-", dir=path.parent))
     try:
         yield tmp_path
         for child in tmp_path.rglob("*"):

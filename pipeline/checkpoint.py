@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import pickle
 from pathlib import Path
 from typing import Any
 
@@ -23,8 +24,12 @@ FORMAT_VERSION = 1
 
 def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> None:
     """Atomically save ``payload`` (tensors and plain Python data only) with format fields."""
-    payload = {"format": FORMAT, "format_version": FORMAT_VERSION,
-               "code_version": pipeline.__version__, **payload}
+    payload = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "code_version": pipeline.__version__,
+        **payload,
+    }
     buf = io.BytesIO()
     torch.save(payload, buf)
     with atomic_path(path) as tmp:
@@ -39,14 +44,23 @@ def load_checkpoint(path: str | Path, expect_model_args: Any | None = None) -> d
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # truncated zip, foreign pickle, ...
-        first = str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__
+        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+        blocked = [ln for ln in lines if "GLOBAL" in ln]
+        if isinstance(exc, pickle.UnpicklingError) and blocked:  # refused by weights_only
+            raise DataError(
+                f"{path}: refused: holds pickled objects other than tensors and "
+                f"plain data ({blocked[0][:120]}); expected a pph checkpoint"
+            ) from None
+        if isinstance(exc, pickle.UnpicklingError):
+            first = "corrupted, or not a torch checkpoint"
+        else:
+            first = lines[0][:160] if lines else type(exc).__name__
         raise DataError(f"{path}: not a loadable checkpoint ({first})") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise DataError(f"{path}: field format: expected {FORMAT!r}")
-    if ckpt.get("format_version") != FORMAT_VERSION:
-        raise DataError(
-            f"{path}: field format_version: expected {FORMAT_VERSION}, got {ckpt.get('format_version')}"
-        )
+    version = ckpt.get("format_version")
+    if version != FORMAT_VERSION:
+        raise DataError(f"{path}: field format_version: expected {FORMAT_VERSION}, got {version}")
     if expect_model_args is not None:
         want = dataclasses.asdict(expect_model_args)
         have = ckpt.get("model_args", {})

@@ -62,7 +62,11 @@ class TrainArgs:
 
 
 def epoch_batches(
-    is_labeled: np.ndarray, batch_size: int, unlabeled_fraction: float, seed: int, epoch: int,
+    is_labeled: np.ndarray,
+    batch_size: int,
+    unlabeled_fraction: float,
+    seed: int,
+    epoch: int,
     steps: int = 0,
 ) -> list[np.ndarray]:
     """Index batches of one epoch (``steps`` of them, or one pass when 0); every batch mixes
@@ -94,7 +98,9 @@ def epoch_batches(
     return batches
 
 
-def to_tensors(data: TrainSet, index: np.ndarray, device: torch.device) -> tuple[torch.Tensor, Targets]:
+def to_tensors(
+    data: TrainSet, index: np.ndarray, device: torch.device
+) -> tuple[torch.Tensor, Targets]:
     """Images ``(B, 3, H, W)`` float in [0, 1] and :class:`Targets` for ``index``."""
     images = torch.from_numpy(data.images[index]).to(device).permute(0, 3, 1, 2).float() / 255.0
     seg = torch.from_numpy(data.segmentation[index].astype(np.int64)).to(device)
@@ -148,11 +154,18 @@ def train(
             group["lr"] = lr_at(args, epoch)
         torch.manual_seed(args.seed * 100003 + epoch)
         model.train()
-        batches = epoch_batches(data.is_labeled, args.batch_size, args.unlabeled_fraction,
-                                args.seed, epoch, args.steps_per_epoch)
+        batches = epoch_batches(
+            data.is_labeled,
+            args.batch_size,
+            args.unlabeled_fraction,
+            args.seed,
+            epoch,
+            args.steps_per_epoch,
+        )
         sums: dict[str, float] = {}
-        bar = tqdm(batches, desc=f"epoch {epoch + 1}/{args.epochs}", disable=not progress,
-                   leave=False)
+        bar = tqdm(
+            batches, desc=f"epoch {epoch + 1}/{args.epochs}", disable=not progress, leave=False
+        )
         for index in bar:
             images, targets = to_tensors(data, index, device)
             with torch.autocast(device.type, enabled=use_amp):
@@ -198,7 +211,9 @@ def predict(
     dev = torch.device(device)
     model.eval()
     kp2, kp3, seg = [], [], []
-    for start in tqdm(range(0, len(images), batch_size), desc=desc, disable=not progress, leave=False):
+    for start in tqdm(
+        range(0, len(images), batch_size), desc=desc, disable=not progress, leave=False
+    ):
         sl = slice(start, start + batch_size)
         x = torch.from_numpy(images[sl]).to(dev).permute(0, 3, 1, 2).float() / 255.0
         out = model(x, torch.from_numpy(class_mask[sl]).to(dev))
@@ -211,7 +226,9 @@ def predict(
     return Predictions(
         np.concatenate(kp2) if kp2 else np.zeros((0, k, 2), np.float32),
         np.concatenate(kp3) if kp3 else np.zeros((0, k, 3), np.float32),
-        (np.concatenate(seg) if seg else np.zeros((0, size, size), np.uint8)) if model.segmentation is not None else None,
+        (np.concatenate(seg) if seg else np.zeros((0, size, size), np.uint8))
+        if model.segmentation is not None
+        else None,
     )
 
 
@@ -247,13 +264,15 @@ def mc_predict(
     model.set_mc_dropout(True)
     chunks: dict[str, list] = {k: [] for k in MCPredictions._fields}
     try:
-        for start in tqdm(range(0, len(images), batch_size), desc="mc-dropout", disable=not progress,
-                          leave=False):
+        for start in tqdm(
+            range(0, len(images), batch_size), desc="mc-dropout", disable=not progress, leave=False
+        ):
             sl = slice(start, start + batch_size)
             x = torch.from_numpy(images[sl]).to(dev).permute(0, 3, 1, 2).float() / 255.0
             feats = model.forward_features(x)
-            out = model.forward_heads(feats, torch.from_numpy(class_mask[sl]).to(dev),
-                                      with_segmentation=False)
+            out = model.forward_heads(
+                feats, torch.from_numpy(class_mask[sl]).to(dev), with_segmentation=False
+            )
             logits = model.segment_mc(feats, n_dropout)  # (N_D, B, S, H, W)
             mc = mc_certainty(logits.transpose(0, 1).float().cpu(), alpha)
             chunks["keypoints_2d"].append(out.keypoints_2d.float().cpu().numpy())

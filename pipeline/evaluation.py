@@ -20,10 +20,14 @@ METRICS = ("mpjpe", "stress", "l2_all", "l2_vis", "miou")
 
 def _clean(d: dict) -> dict:
     """NaN -> None so the JSON is valid and a missing value is visible."""
+
     def fix(v: float) -> float | None:
         return None if v is None or np.isnan(v) else round(float(v), 6)
 
-    return {"mean": fix(d["mean"]), "per_category": {k: fix(v) for k, v in d["per_category"].items()}}
+    return {
+        "mean": fix(d["mean"]),
+        "per_category": {k: fix(v) for k, v in d["per_category"].items()},
+    }
 
 
 def segmentation_miou(pred: np.ndarray, data: PreparedData, hulls: HullSet) -> dict:
@@ -62,16 +66,23 @@ def evaluate(
         "l2_all": metrics.l2_2d(pred2, gt2, dfn),
         "l2_vis": metrics.l2_2d(pred2, gt2, dfn & data.visibility),
     }
-    out: dict = {k: _clean(metrics.aggregate_per_category(v, data.categories)) for k, v in per_sample.items()}
+    out: dict = {
+        k: _clean(metrics.aggregate_per_category(v, data.categories)) for k, v in per_sample.items()
+    }
     if segmentation is not None:
         out["miou"] = _clean(segmentation_miou(segmentation, data, hulls))
     else:
-        out["miou"] = {"mean": None, "per_category": {c: None for c in sorted(set(data.categories))}}
+        out["miou"] = {
+            "mean": None,
+            "per_category": {c: None for c in sorted(set(data.categories))},
+        }
     out["n_samples"] = len(data)
     return out
 
 
-def per_sample_errors(keypoints_2d_px, keypoints_3d_px, data: PreparedData) -> dict[str, np.ndarray]:
+def per_sample_errors(
+    keypoints_2d_px, keypoints_3d_px, data: PreparedData
+) -> dict[str, np.ndarray]:
     """``(N,)`` MPJPE, Stress and 2D L2 (all) per sample, source-image pixels."""
     scale = data.pixel_scale.astype(np.float64)[:, None, None]
     return {
@@ -81,7 +92,9 @@ def per_sample_errors(keypoints_2d_px, keypoints_3d_px, data: PreparedData) -> d
     }
 
 
-def trivial_baseline(train: PreparedData, data: PreparedData, hulls: HullSet) -> tuple[np.ndarray, np.ndarray]:
+def trivial_baseline(
+    train: PreparedData, data: PreparedData, hulls: HullSet
+) -> tuple[np.ndarray, np.ndarray]:
     """Each category's mean camera-frame 3D shape and mean 2D keypoints over the labeled
     training samples, predicted for every sample of ``data``: ``(N, K, 2)``, ``(N, K, 3)``."""
     lab = train.subset(train.is_labeled)

@@ -14,7 +14,10 @@ UNCERTAIN = 255
 def _agg(values: np.ndarray, categories: list[str]) -> dict:
     d = aggregate_per_category(values, categories)
     fix = lambda v: None if v is None or np.isnan(v) else round(float(v), 6)  # noqa: E731
-    return {"mean": fix(d["mean"]), "per_category": {k: fix(v) for k, v in d["per_category"].items()}}
+    return {
+        "mean": fix(d["mean"]),
+        "per_category": {k: fix(v) for k, v in d["per_category"].items()},
+    }
 
 
 def label_quality(pseudo: np.ndarray, gt: np.ndarray | None, categories: list[str]) -> dict:
@@ -24,22 +27,33 @@ def label_quality(pseudo: np.ndarray, gt: np.ndarray | None, categories: list[st
     if gt is not None:
         correct = (pseudo == gt) & certain
         n_cert = certain.reshape(len(pseudo), -1).sum(1)
-        acc = np.where(n_cert > 0, correct.reshape(len(pseudo), -1).sum(1) / np.maximum(n_cert, 1), np.nan)
+        acc = np.where(
+            n_cert > 0, correct.reshape(len(pseudo), -1).sum(1) / np.maximum(n_cert, 1), np.nan
+        )
         out["certain_accuracy"] = _agg(acc, categories)
     return out
 
 
 def target_quality(
-    predictions: list[np.ndarray], targets: list[np.ndarray], moved: list[np.ndarray],
-    gt: list[np.ndarray] | None, categories: list[str],
+    predictions: list[np.ndarray],
+    targets: list[np.ndarray],
+    moved: list[np.ndarray],
+    gt: list[np.ndarray] | None,
+    categories: list[str],
 ) -> dict:
     """Per-sample means over keypoints (pixels): displacement, moved share, errors vs gt."""
-    disp = np.array([np.linalg.norm(t - p, axis=1).mean() for p, t in zip(predictions, targets, strict=True)])
+    disp = np.array(
+        [np.linalg.norm(t - p, axis=1).mean() for p, t in zip(predictions, targets, strict=True)]
+    )
     frac = np.array([m.mean() for m in moved])
     out = {"moved_fraction": _agg(frac, categories), "mean_displacement_px": _agg(disp, categories)}
     if gt is not None:
-        before = np.array([np.linalg.norm(p - g, axis=1).mean() for p, g in zip(predictions, gt, strict=True)])
-        after = np.array([np.linalg.norm(t - g, axis=1).mean() for t, g in zip(targets, gt, strict=True)])
+        before = np.array(
+            [np.linalg.norm(p - g, axis=1).mean() for p, g in zip(predictions, gt, strict=True)]
+        )
+        after = np.array(
+            [np.linalg.norm(t - g, axis=1).mean() for t, g in zip(targets, gt, strict=True)]
+        )
         out["error_before_px"] = _agg(before, categories)
         out["error_after_px"] = _agg(after, categories)
     return out

@@ -75,13 +75,29 @@ def filter_pseudo_labels(
         offset = hulls.class_offset(cat)
         kp2 = np.stack([keypoints_2d[i] for i in rows]).astype(np.float64)
         kp3 = np.stack([keypoints_3d[i] for i in rows]).astype(np.float64)
-        vis = estimate_visibility(kp3, planes, offset, labels[rows], certain[rows],
-                                  threshold=occlusion_threshold)
-        mc = MCResult(labels[rows], np.zeros_like(labels[rows]), np.zeros((len(rows), h, w), np.float32),
-                      certain[rows], np.zeros((len(rows), h, w), np.float32))
-        pl = make_pseudo_labels(mc, kp2, vis.depths, vis.plane_visible, planes, offset, h, w,
-                                use_mc=use_mc, use_visibility=use_visibility,
-                                use_agreement=use_agreement)
+        vis = estimate_visibility(
+            kp3, planes, offset, labels[rows], certain[rows], threshold=occlusion_threshold
+        )
+        mc = MCResult(
+            labels[rows],
+            np.zeros_like(labels[rows]),
+            np.zeros((len(rows), h, w), np.float32),
+            certain[rows],
+            np.zeros((len(rows), h, w), np.float32),
+        )
+        pl = make_pseudo_labels(
+            mc,
+            kp2,
+            vis.depths,
+            vis.plane_visible,
+            planes,
+            offset,
+            h,
+            w,
+            use_mc=use_mc,
+            use_visibility=use_visibility,
+            use_agreement=use_agreement,
+        )
         out_labels[rows] = pl.labels
         direction[rows] = vis.direction
         agreement[rows] = vis.agreement.astype(np.float32)
@@ -109,7 +125,7 @@ def search_targets(
     target is the prediction itself)."""
     _check_finite("keypoints_2d", keypoints_2d, sample_ids, where)
     _check_finite("keypoints_3d", keypoints_3d, sample_ids, where)
-    n, h, w = pseudo_labels.shape
+    n, _h, w = pseudo_labels.shape
     res: dict[str, list] = {k: [None] * n for k in SearchOutput._fields}
     cats = np.asarray(categories)
     for cat in hulls.category_names:
@@ -121,16 +137,25 @@ def search_targets(
             kp3 = np.stack([keypoints_3d[i] for i in rows]).astype(np.float64)
             depths = direction[rows, None].astype(np.float64) * kp3[..., 2]
             r = search_pseudo_targets(
-                kp2, depths, pseudo_labels[rows], hulls[cat].local_planes(),
-                hulls.class_offset(cat), n_candidates=n_candidates, sigma_px=sigma * w,
+                kp2,
+                depths,
+                pseudo_labels[rows],
+                hulls[cat].local_planes(),
+                hulls.class_offset(cat),
+                n_candidates=n_candidates,
+                sigma_px=sigma * w,
                 rng=category_rng(seed, "search", cat),
             )
             parts = (r.targets, r.chosen_plane, r.chosen_candidate, r.iou, r.moved)
         else:
             k = kp2.shape[1]
-            parts = (kp2.astype(np.float32), np.full((len(rows), k), -1, np.int16),
-                     np.full((len(rows), k), -1, np.int16), np.full((len(rows), k), np.nan, np.float32),
-                     np.zeros((len(rows), k), bool))
+            parts = (
+                kp2.astype(np.float32),
+                np.full((len(rows), k), -1, np.int16),
+                np.full((len(rows), k), -1, np.int16),
+                np.full((len(rows), k), np.nan, np.float32),
+                np.zeros((len(rows), k), bool),
+            )
         for name, arr in zip(SearchOutput._fields, parts, strict=True):
             for j, i in enumerate(rows):
                 res[name][i] = arr[j]

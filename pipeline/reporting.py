@@ -11,8 +11,13 @@ import numpy as np
 
 from pipeline.evaluation import METRICS
 
-LABELS = {"mpjpe": "MPJPE", "stress": "Stress", "l2_all": "2D L2 (all)", "l2_vis": "2D L2 (vis)",
-          "miou": "mIoU"}
+LABELS = {
+    "mpjpe": "MPJPE",
+    "stress": "Stress",
+    "l2_all": "2D L2 (all)",
+    "l2_vis": "2D L2 (vis)",
+    "miou": "mIoU",
+}
 
 
 def _fmt(v: Any, metric: str = "") -> str:
@@ -23,8 +28,10 @@ def _fmt(v: Any, metric: str = "") -> str:
 
 def summary_table(results: dict[str, dict], split: str = "test") -> str:
     """Markdown table: one row per recursion (and the baseline), the five metrics (means)."""
-    lines = ["| model | " + " | ".join(LABELS[m] for m in METRICS) + " |",
-             "|---|" + "---|" * len(METRICS)]
+    lines = [
+        "| model | " + " | ".join(LABELS[m] for m in METRICS) + " |",
+        "|---|" + "---|" * len(METRICS),
+    ]
     for name, res in results.items():
         r = res.get(split) if res else None
         if not r:
@@ -34,30 +41,47 @@ def summary_table(results: dict[str, dict], split: str = "test") -> str:
 
 
 def per_category_table(results: dict[str, dict], metric: str, split: str = "test") -> str:
-    cats = sorted({c for res in results.values() if res and res.get(split)
-                   for c in res[split][metric]["per_category"]})
+    cats = sorted(
+        {
+            c
+            for res in results.values()
+            if res and res.get(split)
+            for c in res[split][metric]["per_category"]
+        }
+    )
     lines = ["| model | " + " | ".join(cats) + " | mean |", "|---|" + "---|" * (len(cats) + 1)]
     for name, res in results.items():
         r = res.get(split) if res else None
         if not r:
             continue
         pc = r[metric]["per_category"]
-        lines.append(f"| {name} | " + " | ".join(_fmt(pc.get(c), metric) for c in cats)
-                     + f" | {_fmt(r[metric]['mean'], metric)} |")
+        lines.append(
+            f"| {name} | "
+            + " | ".join(_fmt(pc.get(c), metric) for c in cats)
+            + f" | {_fmt(r[metric]['mean'], metric)} |"
+        )
     return "\n".join(lines)
 
 
 def pseudo_table(pseudo: dict[str, dict]) -> str:
     """Pseudo-label quality per recursion (filter and search metrics, category means)."""
-    cols = [("filter", "certain_fraction", "certain px"), ("filter", "certain_accuracy", "certain-px acc."),
-            ("search", "moved_fraction", "moved kp"), ("search", "error_before_px", "2D err before"),
-            ("search", "error_after_px", "2D err after")]
+    cols = [
+        ("filter", "certain_fraction", "certain px"),
+        ("filter", "certain_accuracy", "certain-px acc."),
+        ("search", "moved_fraction", "moved kp"),
+        ("search", "error_before_px", "2D err before"),
+        ("search", "error_after_px", "2D err after"),
+    ]
     lines = ["| recursion | " + " | ".join(c[2] for c in cols) + " |", "|---|" + "---|" * len(cols)]
     for name, d in pseudo.items():
         vals = []
         for stage, key, _ in cols:
             v = (d.get(stage) or {}).get(key, {}).get("mean")
-            vals.append("–" if v is None else (f"{v:.1%}" if "fraction" in key or "acc" in key else f"{v:.2f}"))
+            vals.append(
+                "–"
+                if v is None
+                else (f"{v:.1%}" if "fraction" in key or "acc" in key else f"{v:.2f}")
+            )
         lines.append(f"| {name} | " + " | ".join(vals) + " |")
     return "\n".join(lines)
 
@@ -81,7 +105,12 @@ def rows_to_csv(rows: list[dict]) -> str:
     keys = list(rows[0])
     out = [",".join(keys)]
     for r in rows:
-        out.append(",".join("" if r[k] is None else (f"{r[k]:.6g}" if isinstance(r[k], float) else str(r[k])) for k in keys))
+        out.append(
+            ",".join(
+                "" if r[k] is None else (f"{r[k]:.6g}" if isinstance(r[k], float) else str(r[k]))
+                for k in keys
+            )
+        )
     return "\n".join(out) + "\n"
 
 

@@ -27,7 +27,9 @@ def class_palette(num_classes: int) -> np.ndarray:
     return pal
 
 
-def overlay_labels(image: np.ndarray, labels: np.ndarray, palette: np.ndarray, alpha: float = 0.5) -> np.ndarray:
+def overlay_labels(
+    image: np.ndarray, labels: np.ndarray, palette: np.ndarray, alpha: float = 0.5
+) -> np.ndarray:
     """Blend a label map ``(H, W)`` over an image ``(H, W, 3)``; background stays as is."""
     colour = palette[labels]
     mask = (labels > 0)[..., None]
@@ -56,12 +58,18 @@ def draw_keypoints(
         for poly in planes:
             idx = poly[poly >= 0]
             if np.all(mask[idx]) and np.all(np.isfinite(pts[idx])):
-                cv2.polylines(big, [np.round(pts[idx]).astype(np.int32)], True, (255, 255, 255), 1,
-                              cv2.LINE_AA)
+                cv2.polylines(
+                    big,
+                    [np.round(pts[idx]).astype(np.int32)],
+                    True,
+                    (255, 255, 255),
+                    1,
+                    cv2.LINE_AA,
+                )
     for i in np.flatnonzero(mask):
         if not np.all(np.isfinite(pts[i])):
             continue
-        c = (int(round(pts[i, 0])), int(round(pts[i, 1])))
+        c = (round(pts[i, 0]), round(pts[i, 1]))
         filled = hollow is None or not hollow[i]
         cv2.circle(big, c, max(2, scale // 2 + 1), colour, -1 if filled else 1, cv2.LINE_AA)
     return big
@@ -76,7 +84,10 @@ def grid(tiles: list[np.ndarray], columns: int, pad: int = 2) -> np.ndarray:
     out = np.full((rows * (h + pad) + pad, columns * (w + pad) + pad, 3), 255, np.uint8)
     for i, t in enumerate(tiles):
         r, c = divmod(i, columns)
-        out[pad + r * (h + pad) : pad + r * (h + pad) + h, pad + c * (w + pad) : pad + c * (w + pad) + w] = t
+        out[
+            pad + r * (h + pad) : pad + r * (h + pad) + h,
+            pad + c * (w + pad) : pad + c * (w + pad) + w,
+        ] = t
     return out
 
 
@@ -84,7 +95,9 @@ def put_label(tile: np.ndarray, text: str) -> np.ndarray:
     """Write a short caption in the tile's top-left corner."""
     tile = np.ascontiguousarray(tile)
     cv2.putText(tile, text, (3, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 2, cv2.LINE_AA)
-    cv2.putText(tile, text, (3, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1, cv2.LINE_AA)
+    cv2.putText(
+        tile, text, (3, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1, cv2.LINE_AA
+    )
     return tile
 
 

@@ -312,6 +312,12 @@ def read_yaml(path: Path) -> dict:
         data = yaml.safe_load(path.read_text())
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
+    except yaml.constructor.ConstructorError as exc:  # e.g. !!python/object: never built
+        mark = exc.problem_mark
+        line = f" line {mark.line + 1}" if mark is not None else ""
+        tag = (exc.problem or "of an object").split()[-1]
+        raise ConfigError(f"{path}:{line} is not valid YAML for params: tag {tag} is not "
+                          "allowed (expected plain mappings, lists and scalars)") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         line = f" line {mark.line + 1}" if mark is not None else ""

@@ -26,16 +26,25 @@ from stages.build import build_model_args, resolve_device, set_threads
 from stages.common import ParamsOpt, RecursionOpt, SetOpt, config_from, user_errors
 from stages.prepare import hulls_for
 
-PREDICTIONS_SCHEMA = pa.schema([
-    ("sample_id", pa.string()), ("category", pa.string()), ("split", pa.string()),
-    ("keypoints_2d", pa.list_(pa.float32())), ("keypoints_3d", pa.list_(pa.float32())),
-    ("mpjpe", pa.float64()), ("stress", pa.float64()), ("l2_all", pa.float64()),
-])
+PREDICTIONS_SCHEMA = pa.schema(
+    [
+        ("sample_id", pa.string()),
+        ("category", pa.string()),
+        ("split", pa.string()),
+        ("keypoints_2d", pa.list_(pa.float32())),
+        ("keypoints_3d", pa.list_(pa.float32())),
+        ("mpjpe", pa.float64()),
+        ("stress", pa.float64()),
+        ("l2_all", pa.float64()),
+    ]
+)
 
 
 def _local_rows(values: np.ndarray, data: PreparedData, hulls: HullSet) -> list[np.ndarray]:
-    return [values[i, hulls.keypoint_slice(c)].reshape(-1).astype(np.float32)
-            for i, c in enumerate(data.categories)]
+    return [
+        values[i, hulls.keypoint_slice(c)].reshape(-1).astype(np.float32)
+        for i, c in enumerate(data.categories)
+    ]
 
 
 def check_metrics(result: dict, n_expected: int, where: str) -> None:
@@ -53,11 +62,21 @@ def command(
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
     model: Annotated[Path | None, typer.Option(help="checkpoint; omit with --baseline")] = None,
-    baseline: Annotated[bool, typer.Option(help="trivial baseline: per-category mean shapes")] = False,
-    train_data: Annotated[Path, typer.Option(help="prepared train Parquet")] = Path("data/prepared/train.parquet"),
-    test_data: Annotated[Path, typer.Option(help="prepared test Parquet")] = Path("data/prepared/test.parquet"),
-    metrics_out: Annotated[Path, typer.Option(help="metrics JSON")] = Path("reports/r0/metrics.json"),
-    predictions_out: Annotated[Path, typer.Option(help="per-sample predictions Parquet")] = Path("data/r0/predictions.parquet"),
+    baseline: Annotated[
+        bool, typer.Option(help="trivial baseline: per-category mean shapes")
+    ] = False,
+    train_data: Annotated[Path, typer.Option(help="prepared train Parquet")] = Path(
+        "data/prepared/train.parquet"
+    ),
+    test_data: Annotated[Path, typer.Option(help="prepared test Parquet")] = Path(
+        "data/prepared/test.parquet"
+    ),
+    metrics_out: Annotated[Path, typer.Option(help="metrics JSON")] = Path(
+        "reports/r0/metrics.json"
+    ),
+    predictions_out: Annotated[Path, typer.Option(help="per-sample predictions Parquet")] = Path(
+        "data/r0/predictions.parquet"
+    ),
     progress: Annotated[bool, typer.Option(help="progress bars")] = True,
 ) -> None:
     """Write ``metrics.json`` (test and unlabeled-train, every metric overall and per
@@ -88,12 +107,20 @@ def command(
             kp2, kp3 = trivial_baseline(train, data, hulls)
             seg = None
         else:
-            pred = predict(net, data.images, class_masks(data, hulls), cfg.evaluate.batch_size,
-                           resolve_device(cfg.train.device), progress, desc=f"evaluate {name}")
+            pred = predict(
+                net,
+                data.images,
+                class_masks(data, hulls),
+                cfg.evaluate.batch_size,
+                resolve_device(cfg.train.device),
+                progress,
+                desc=f"evaluate {name}",
+            )
             kp2 = to_pixels(pred.keypoints_2d, size)
             # C3DPO's protocol: the 3D estimate is the 2D estimate with the lifted depth.
             kp3 = points3d_to_pixels(
-                np.concatenate([pred.keypoints_2d, pred.keypoints_3d[..., 2:]], axis=-1), size)
+                np.concatenate([pred.keypoints_2d, pred.keypoints_3d[..., 2:]], axis=-1), size
+            )
             seg = pred.segmentation
         results[name] = evaluate(kp2, kp3, seg, data, hulls)
         check_metrics(results[name], len(data), f"evaluate {name}")
@@ -105,13 +132,15 @@ def command(
         rows["keypoints_3d"] += _local_rows(kp3, data, hulls)
         for m in ("mpjpe", "stress", "l2_all"):
             rows[m] += errs[m].tolist()
-    table = pa.Table.from_arrays([pa.array(rows[f.name], type=f.type) for f in PREDICTIONS_SCHEMA],
-                                 schema=PREDICTIONS_SCHEMA)
+    table = pa.Table.from_arrays(
+        [pa.array(rows[f.name], type=f.type) for f in PREDICTIONS_SCHEMA], schema=PREDICTIONS_SCHEMA
+    )
     expected = len(test) + len(unl)
     if table.num_rows != expected:
         raise DataError(f"{predictions_out}: {table.num_rows} rows, expected {expected}")
-    write_table(predictions_out, table, "predictions", 1,
-                {"recursion": recursion, "baseline": baseline})
+    write_table(
+        predictions_out, table, "predictions", 1, {"recursion": recursion, "baseline": baseline}
+    )
     write_text(metrics_out, json.dumps(results, indent=2, sort_keys=True) + "\n")
     t = results["test"]
     typer.echo(

@@ -27,9 +27,13 @@ def command(
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
     mc: Annotated[Path, typer.Option(help="MC artifact directory")] = Path("data/r1/mc"),
-    data: Annotated[Path, typer.Option(help="prepared train Parquet")] = Path("data/prepared/train.parquet"),
+    data: Annotated[Path, typer.Option(help="prepared train Parquet")] = Path(
+        "data/prepared/train.parquet"
+    ),
     out: Annotated[Path, typer.Option(help="output artifact directory")] = Path("data/r1/filtered"),
-    metrics_out: Annotated[Path, typer.Option(help="metrics JSON")] = Path("reports/r1/filter.json"),
+    metrics_out: Annotated[Path, typer.Option(help="metrics JSON")] = Path(
+        "reports/r1/filter.json"
+    ),
     progress: Annotated[bool, typer.Option(help="progress bars")] = True,
 ) -> None:
     """Write the pseudo-label L_E per unlabeled sample and a small metrics file."""
@@ -40,12 +44,22 @@ def command(
     unl = prepared.subset(~prepared.is_labeled)
     rows = read_mc(mc, unl, hulls)
     res = filter_pseudo_labels(
-        hulls, unl.categories, rows.keypoints_2d, rows.keypoints_3d, rows.labels, rows.certain,
-        unl.sample_ids, use_mc=f.use_mc, use_visibility=f.use_visibility,
-        use_agreement=f.use_agreement, occlusion_threshold=f.occlusion_threshold, where=str(mc),
+        hulls,
+        unl.categories,
+        rows.keypoints_2d,
+        rows.keypoints_3d,
+        rows.labels,
+        rows.certain,
+        unl.sample_ids,
+        use_mc=f.use_mc,
+        use_visibility=f.use_visibility,
+        use_agreement=f.use_agreement,
+        occlusion_threshold=f.occlusion_threshold,
+        where=str(mc),
     )
     cols = {
-        "sample_id": unl.sample_ids, "category": unl.categories,
+        "sample_id": unl.sample_ids,
+        "category": unl.categories,
         "pseudo_label_png": [encode_png(m) for m in res.pseudo_labels],
         "direction": res.direction.tolist(),
         "plane_visible": [v.tolist() for v in res.plane_visible],
@@ -58,6 +72,8 @@ def command(
     quality["reversed_fraction"] = round(float((res.direction < 0).mean()), 6)
     write_text(metrics_out, json.dumps(quality, indent=2, sort_keys=True) + "\n")
     cf, ca = quality["certain_fraction"]["mean"], quality.get("certain_accuracy", {}).get("mean")
-    typer.echo(f"{recursion}: pseudo-labels for {len(unl)} samples, certain {cf:.1%}, "
-               f"certain-pixel accuracy {ca if ca is None else f'{ca:.1%}'}; "
-               f"depth reversed for {np.mean(res.direction < 0):.1%}")
+    typer.echo(
+        f"{recursion}: pseudo-labels for {len(unl)} samples, certain {cf:.1%}, "
+        f"certain-pixel accuracy {ca if ca is None else f'{ca:.1%}'}; "
+        f"depth reversed for {np.mean(res.direction < 0):.1%}"
+    )

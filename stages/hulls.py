@@ -17,7 +17,9 @@ app = typer.Typer(help="Piecewise planar hull sets: validate and export.", no_ar
 @app.command("check")
 @user_errors
 def check(
-    file: Annotated[Path | None, typer.Argument(help="hull file; default: every built-in set")] = None,
+    file: Annotated[
+        Path | None, typer.Argument(help="hull file; default: every built-in set")
+    ] = None,
     templates: Annotated[
         Path | None,
         typer.Option(help="JSON templates {category: {keypoint: [x,y,z]}} for the 3D checks"),
@@ -71,8 +73,12 @@ def check(
 
 @app.command("export")
 @user_errors
-def export(name: Annotated[str, typer.Argument(help=f"one of {', '.join(BUILTIN_HULL_SETS)}")]) -> None:
+def export(
+    name: Annotated[str, typer.Argument(help=f"one of {', '.join(BUILTIN_HULL_SETS)}")],
+) -> None:
     """Print a built-in hull set in the hull file format."""
     if name not in BUILTIN_HULL_SETS:
-        raise HullError(f"{name}: not a built-in hull set (built-ins: {', '.join(BUILTIN_HULL_SETS)})")
+        raise HullError(
+            f"{name}: not a built-in hull set (built-ins: {', '.join(BUILTIN_HULL_SETS)})"
+        )
     typer.echo(dump_hulls(load_hulls(name)), nl=False)

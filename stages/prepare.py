@@ -7,10 +7,13 @@ from typing import Annotated
 
 import typer
 
+from pipeline.atomic import atomic_dir
 from pipeline.errors import UserError
 from pipeline.hulls import load_hulls
 from stages.common import ParamsOpt, SetOpt, config_from, user_errors
 from stages.config import Config, DataSection, as_dict
+
+PREPARED_FILES = ("train.parquet", "test.parquet")
 
 
 def hulls_for(data: DataSection):
@@ -50,24 +53,55 @@ def command(
     cfg = config_from(params, set_)
     d = cfg.data
     if not 0.0 < d.labeled_fraction <= 1.0:
-        raise UserError(f"{params}: data.labeled_fraction: expected a value in (0, 1], got {d.labeled_fraction}")
+        raise UserError(
+            f"{params}: data.labeled_fraction: expected a value in (0, 1], got {d.labeled_fraction}"
+        )
+    if out.is_dir():  # it is replaced whole below: never delete anything but our own files
+        ours = (*PREPARED_FILES, *(f".{f}." for f in PREPARED_FILES))  # files, write leftovers
+        others = sorted(p.name for p in out.iterdir() if not p.name.startswith(ours))
+        if others:
+            raise UserError(
+                f"{out}: holds files other than {' and '.join(PREPARED_FILES)} "
+                f"({others[0]}); expected a new or prepared-only --out directory"
+            )
     hulls = hulls_for(d)
     if d.source == "synthetic":
         from pipeline.data.synthetic import synthetic_records
 
         sc = synth_config(cfg)
-        train = synthetic_records(hulls, "train", d.n_train_per_category, d.seed, sc, d.labeled_fraction)
+        train = synthetic_records(
+            hulls, "train", d.n_train_per_category, d.seed, sc, d.labeled_fraction
+        )
         test = synthetic_records(hulls, "test", d.n_test_per_category, d.seed, sc)
     else:
         from pipeline.data.pascal3d import pascal3d_records
 
         p = d.pascal3d
-        train = pascal3d_records(hulls, p.train_json, p.image_root, "train", d.image_size,
-                                 p.bbox_enlarge, p.missing_images, d.labeled_fraction, d.seed)
-        test = pascal3d_records(hulls, p.val_json, p.image_root, "test", d.image_size,
-                                p.bbox_enlarge, p.missing_images, None, d.seed)
-    write_prepared(out / "train.parquet", train, hulls, d.image_size, d.source)
-    write_prepared(out / "test.parquet", test, hulls, d.image_size, d.source)
+        train = pascal3d_records(
+            hulls,
+            p.train_json,
+            p.image_root,
+            "train",
+            d.image_size,
+            p.bbox_enlarge,
+            p.missing_images,
+            d.labeled_fraction,
+            d.seed,
+        )
+        test = pascal3d_records(
+            hulls,
+            p.val_json,
+            p.image_root,
+            "test",
+            d.image_size,
+            p.bbox_enlarge,
+            p.missing_images,
+            None,
+            d.seed,
+        )
+    with atomic_dir(out) as tmp:  # both files or neither: a killed run leaves no mix
+        write_prepared(tmp / "train.parquet", train, hulls, d.image_size, d.source)
+        write_prepared(tmp / "test.parquet", test, hulls, d.image_size, d.source)
     n_train = sum(len(r.sample_ids) for r in train)
     n_lab = sum(int(r.is_labeled.sum()) for r in train)
     n_test = sum(len(r.sample_ids) for r in test)

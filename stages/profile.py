@@ -30,7 +30,9 @@ def hydra_value(value: Any) -> str:
     if isinstance(value, list):
         return "[" + ",".join(hydra_value(v) for v in value) + "]"
     if isinstance(value, str):
-        return value if _PLAIN.match(value) and value not in ("true", "false", "null") else repr(value)
+        return (
+            value if _PLAIN.match(value) and value not in ("true", "false", "null") else repr(value)
+        )
     raise ConfigError(f"profile value {value!r}: unsupported type {type(value).__name__}")
 
 

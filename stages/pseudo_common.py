@@ -23,7 +23,9 @@ class MCRows(NamedTuple):
 def read_mc(directory: Path, unl: PreparedData, hulls: HullSet) -> MCRows:
     table, _ = read_artifact(directory, "mc")
     idx = align(table, unl, directory)
-    col = {n: table.column(n) for n in ("keypoints_2d", "keypoints_3d", "labels_png", "certain_png")}
+    col = {
+        n: table.column(n) for n in ("keypoints_2d", "keypoints_3d", "labels_png", "certain_png")
+    }
 
     def get(name: str) -> list:
         return [col[name][int(i)].as_py() for i in idx]
@@ -35,8 +37,10 @@ def read_mc(directory: Path, unl: PreparedData, hulls: HullSet) -> MCRows:
         if kp2[i].shape != (k, 2) or kp3[i].shape != (k, 3):
             from pipeline.errors import DataError
 
-            raise DataError(f"{directory}: row {unl.sample_ids[i]}: keypoints do not match {k} "
-                            f"keypoints of {cat}")
+            raise DataError(
+                f"{directory}: row {unl.sample_ids[i]}: keypoints do not match {k} "
+                f"keypoints of {cat}"
+            )
     labels = decode_maps(get("labels_png"), unl, "labels_png", directory)
     certain = decode_maps(get("certain_png"), unl, "certain_png", directory).astype(bool)
     return MCRows(kp2, kp3, labels, certain)

@@ -45,12 +45,21 @@ def gallery(hulls, unl, data_dir: Path, name: str, n: int, scale: int = 3) -> np
     rows = read_mc(data_dir / name / "mc", unl, hulls)
     ft, _ = read_artifact(data_dir / name / "filtered", "filtered")
     tt, _ = read_artifact(data_dir / name / "targets", "targets")
-    fi, ti = align(ft, unl, data_dir / name / "filtered"), align(tt, unl, data_dir / name / "targets")
+    fi, ti = (
+        align(ft, unl, data_dir / name / "filtered"),
+        align(tt, unl, data_dir / name / "targets"),
+    )
     pick = np.linspace(0, len(unl) - 1, min(n, len(unl))).round().astype(int)
     sub = unl.subset(pick)
-    pseudo = decode_maps([ft.column("pseudo_label_png")[int(fi[i])].as_py() for i in pick], sub,
-                         "pseudo_label_png", data_dir / name / "filtered")
-    targets = local_to_global([tt.column("targets_2d")[int(ti[i])].as_py() for i in pick], sub, hulls, 2)
+    pseudo = decode_maps(
+        [ft.column("pseudo_label_png")[int(fi[i])].as_py() for i in pick],
+        sub,
+        "pseudo_label_png",
+        data_dir / name / "filtered",
+    )
+    targets = local_to_global(
+        [tt.column("targets_2d")[int(ti[i])].as_py() for i in pick], sub, hulls, 2
+    )
     palette = class_palette(hulls.num_classes)
     tiles = []
     for j, i in enumerate(pick):
@@ -58,10 +67,18 @@ def gallery(hulls, unl, data_dir: Path, name: str, n: int, scale: int = 3) -> np
         sl = hulls.keypoint_slice(cat)
         k = sl.stop - sl.start
         ones = np.ones(k, bool)
-        a = draw_keypoints(unl.images[i], rows.keypoints_2d[i], ones, scale, hulls[cat].local_planes())
+        a = draw_keypoints(
+            unl.images[i], rows.keypoints_2d[i], ones, scale, hulls[cat].local_planes()
+        )
         a = draw_keypoints_over(a, targets[j, sl], scale)
-        b = draw_keypoints(overlay_labels(unl.images[i], pseudo[j], palette, 0.7), targets[j, sl], ones,
-                           scale, hulls[cat].local_planes(), colour=(60, 120, 255))
+        b = draw_keypoints(
+            overlay_labels(unl.images[i], pseudo[j], palette, 0.7),
+            targets[j, sl],
+            ones,
+            scale,
+            hulls[cat].local_planes(),
+            colour=(60, 120, 255),
+        )
         tiles += [put_label(a, cat), b]
     return grid(tiles, columns=8)
 
@@ -72,7 +89,7 @@ def draw_keypoints_over(big: np.ndarray, keypoints: np.ndarray, scale: int) -> n
     big = np.ascontiguousarray(big)
     for x, y in (keypoints + 0.5) * scale - 0.5:
         if np.isfinite(x) and np.isfinite(y):
-            cv2.drawMarker(big, (int(round(x)), int(round(y))), (60, 120, 255), cv2.MARKER_CROSS, 6, 1)
+            cv2.drawMarker(big, (round(x), round(y)), (60, 120, 255), cv2.MARKER_CROSS, 6, 1)
     return big
 
 
@@ -94,20 +111,45 @@ def command(
         if res is None:
             raise DataError(f"{reports / name / 'metrics.json'}: missing (run evaluate for {name})")
         results[name] = res
-    pseudo = {n: {"filter": _read_json(reports / n / "filter.json"),
-                  "search": _read_json(reports / n / "search.json")} for n in names[1:]}
+    pseudo = {
+        n: {
+            "filter": _read_json(reports / n / "filter.json"),
+            "search": _read_json(reports / n / "search.json"),
+        }
+        for n in names[1:]
+    }
     rows = recursion_rows(results)
     write_text(reports / "recursions.csv", rows_to_csv(rows))
-    summary = {name: {split: {m: r[split][m]["mean"] for m in METRICS} for split in ("test", "unlabeled")
-                      if r and r.get(split)} for name, r in results.items() if r}
+    summary = {
+        name: {
+            split: {m: r[split][m]["mean"] for m in METRICS}
+            for split in ("test", "unlabeled")
+            if r and r.get(split)
+        }
+        for name, r in results.items()
+        if r
+    }
     write_text(reports / "summary.json", json.dumps(summary, indent=2, sort_keys=True) + "\n")
-    md = [f"# PPH results ({cfg.data.source}, {cfg.data.labeled_fraction:.0%} labels, "
-          f"hull set {hulls.name})", "",
-          "Test split, mean over categories (per category first). MPJPE, Stress and 2D L2 in "
-          "source-image pixels; mIoU over each category's planes and background.", "",
-          summary_table(results), "", "## Unlabeled training samples", "",
-          summary_table(results, "unlabeled"), "", "## Pseudo-labels per recursion", "",
-          pseudo_table(pseudo), "", "![metrics against recursion](galleries/recursions.png)", ""]
+    md = [
+        f"# PPH results ({cfg.data.source}, {cfg.data.labeled_fraction:.0%} labels, "
+        f"hull set {hulls.name})",
+        "",
+        "Test split, mean over categories (per category first). MPJPE, Stress and 2D L2 in "
+        "source-image pixels; mIoU over each category's planes and background.",
+        "",
+        summary_table(results),
+        "",
+        "## Unlabeled training samples",
+        "",
+        summary_table(results, "unlabeled"),
+        "",
+        "## Pseudo-labels per recursion",
+        "",
+        pseudo_table(pseudo),
+        "",
+        "![metrics against recursion](galleries/recursions.png)",
+        "",
+    ]
     for m in METRICS:
         md += [f"## {m} per category (test)", "", per_category_table(results, m), ""]
     train = load_prepared(data_dir / "prepared" / "train.parquet", hulls)
@@ -115,10 +157,17 @@ def command(
     with atomic_dir(reports / "galleries") as tmp:
         (tmp / "recursions.png").write_bytes(plot_recursions(rows))
         for name in names[1:]:
-            save_png(tmp / f"{name}.png", gallery(hulls, unl, data_dir, name, cfg.report.gallery_samples))
-            md += [f"## Pseudo-labels of {name}", "",
-                   "Left: image, predicted 2D (red dots, hull outlines) and searched targets "
-                   "(blue crosses). Right: segmentation pseudo-label, uncertain in green.", "",
-                   f"![{name} gallery](galleries/{name}.png)", ""]
+            save_png(
+                tmp / f"{name}.png", gallery(hulls, unl, data_dir, name, cfg.report.gallery_samples)
+            )
+            md += [
+                f"## Pseudo-labels of {name}",
+                "",
+                "Left: image, predicted 2D (red dots, hull outlines) and searched targets "
+                "(blue crosses). Right: segmentation pseudo-label, uncertain in green.",
+                "",
+                f"![{name} gallery](galleries/{name}.png)",
+                "",
+            ]
     write_text(reports / "summary.md", "\n".join(md))
     typer.echo(summary_table(results))

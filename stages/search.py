@@ -26,10 +26,16 @@ def command(
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
     mc: Annotated[Path, typer.Option(help="MC artifact directory")] = Path("data/r1/mc"),
-    labels: Annotated[Path, typer.Option(help="filtered artifact directory")] = Path("data/r1/filtered"),
-    data: Annotated[Path, typer.Option(help="prepared train Parquet")] = Path("data/prepared/train.parquet"),
+    labels: Annotated[Path, typer.Option(help="filtered artifact directory")] = Path(
+        "data/r1/filtered"
+    ),
+    data: Annotated[Path, typer.Option(help="prepared train Parquet")] = Path(
+        "data/prepared/train.parquet"
+    ),
     out: Annotated[Path, typer.Option(help="output artifact directory")] = Path("data/r1/targets"),
-    metrics_out: Annotated[Path, typer.Option(help="metrics JSON")] = Path("reports/r1/search.json"),
+    metrics_out: Annotated[Path, typer.Option(help="metrics JSON")] = Path(
+        "reports/r1/search.json"
+    ),
     progress: Annotated[bool, typer.Option(help="progress bars")] = True,
 ) -> None:
     """Write per sample and keypoint the target, chosen plane and candidate, IoU, moved."""
@@ -41,14 +47,27 @@ def command(
     rows = read_mc(mc, unl, hulls)
     ft, _ = read_artifact(labels, "filtered")
     fi = align(ft, unl, labels)
-    pseudo = decode_maps([ft.column("pseudo_label_png")[int(i)].as_py() for i in fi], unl,
-                         "pseudo_label_png", labels)
+    pseudo = decode_maps(
+        [ft.column("pseudo_label_png")[int(i)].as_py() for i in fi], unl, "pseudo_label_png", labels
+    )
     direction = np.asarray([ft.column("direction")[int(i)].as_py() for i in fi], np.int8)
-    res = search_targets(hulls, unl.categories, rows.keypoints_2d, rows.keypoints_3d, direction,
-                         pseudo, unl.sample_ids, s.n_candidates, s.sigma, s.seed,
-                         enabled=s.enabled, where=str(mc))
+    res = search_targets(
+        hulls,
+        unl.categories,
+        rows.keypoints_2d,
+        rows.keypoints_3d,
+        direction,
+        pseudo,
+        unl.sample_ids,
+        s.n_candidates,
+        s.sigma,
+        s.seed,
+        enabled=s.enabled,
+        where=str(mc),
+    )
     cols = {
-        "sample_id": unl.sample_ids, "category": unl.categories,
+        "sample_id": unl.sample_ids,
+        "category": unl.categories,
         "targets_2d": [t.reshape(-1).astype(np.float32) for t in res.targets],
         "chosen_plane": [c.astype(np.int16).tolist() for c in res.chosen_plane],
         "chosen_candidate": [c.astype(np.int16).tolist() for c in res.chosen_candidate],
@@ -61,5 +80,7 @@ def command(
     quality = target_quality(rows.keypoints_2d, res.targets, res.moved, gt, unl.categories)
     write_text(metrics_out, json.dumps(quality, indent=2, sort_keys=True) + "\n")
     q = quality
-    typer.echo(f"{recursion}: targets for {len(unl)} samples, moved {q['moved_fraction']['mean']:.1%}, "
-               f"2D error {q['error_before_px']['mean']:.2f} -> {q['error_after_px']['mean']:.2f} px")
+    typer.echo(
+        f"{recursion}: targets for {len(unl)} samples, moved {q['moved_fraction']['mean']:.1%}, "
+        f"2D error {q['error_before_px']['mean']:.2f} -> {q['error_after_px']['mean']:.2f} px"
+    )

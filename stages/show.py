@@ -18,7 +18,9 @@ from stages.prepare import hulls_for
 def command(
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
-    data: Annotated[Path, typer.Option(help="prepared Parquet file")] = Path("data/prepared/train.parquet"),
+    data: Annotated[Path, typer.Option(help="prepared Parquet file")] = Path(
+        "data/prepared/train.parquet"
+    ),
     out: Annotated[Path, typer.Option(help="output PNG")] = Path("reports/samples.png"),
     per_category: Annotated[int, typer.Option(help="samples per category")] = 4,
     scale: Annotated[int, typer.Option(help="upscaling factor")] = 4,

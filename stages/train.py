@@ -16,6 +16,7 @@ import json
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
 import torch
 import typer
 
@@ -59,12 +60,16 @@ def command(
     recursion: RecursionOpt = "r0",
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
-    data: Annotated[Path, typer.Option(help="prepared train Parquet")] = Path("data/prepared/train.parquet"),
+    data: Annotated[Path, typer.Option(help="prepared train Parquet")] = Path(
+        "data/prepared/train.parquet"
+    ),
     init: Annotated[Path | None, typer.Option(help="previous recursion's model (r > 0)")] = None,
     labels: Annotated[Path | None, typer.Option(help="filtered pseudo-labels dir (r > 0)")] = None,
     targets: Annotated[Path | None, typer.Option(help="searched 2D targets dir (r > 0)")] = None,
     out: Annotated[Path, typer.Option(help="model checkpoint")] = Path("models/r0/model.pt"),
-    curve: Annotated[Path, typer.Option(help="training curve CSV")] = Path("reports/r0/train_log.csv"),
+    curve: Annotated[Path, typer.Option(help="training curve CSV")] = Path(
+        "reports/r0/train_log.csv"
+    ),
     progress: Annotated[bool, typer.Option(help="progress bars")] = True,
 ) -> None:
     """Train one recursion's model and write its checkpoint and training curve."""
@@ -75,6 +80,15 @@ def command(
     trainset = labeled_trainset(prepared, hulls)
     if len(trainset) == 0:
         raise DataError(f"{data}: no labeled sample (data.labeled_fraction too small?)")
+    n_labeled = np.bincount(
+        prepared.category_index[prepared.is_labeled], minlength=len(hulls.category_names)
+    )
+    if not n_labeled.all():  # its keypoints and segmentation classes would never be taught
+        cat = hulls.category_names[int(np.argmin(n_labeled))]
+        raise DataError(
+            f"{data}: field is_labeled: category {cat} has no labeled sample; "
+            "expected at least one per category of the hull set"
+        )
     inputs = [data]
     if recursion != "r0":
         if labels is None or targets is None:
@@ -98,8 +112,9 @@ def command(
 
     config = as_dict(cfg)
     fingerprint = hashlib.sha256(
-        json.dumps({"config": config, "recursion": recursion, "inputs": _digest(inputs)},
-                   sort_keys=True).encode()
+        json.dumps(
+            {"config": config, "recursion": recursion, "inputs": _digest(inputs)}, sort_keys=True
+        ).encode()
     ).hexdigest()
     resume_path = RESUME_DIR / f"{recursion}.pt"
     start, logs = 0, []
@@ -116,22 +131,44 @@ def command(
 
     def on_epoch_end(epoch: int, log: dict) -> None:
         logs.append(log)
-        save_checkpoint(resume_path, {
-            "fingerprint": fingerprint, "model_args": as_dict(model_args), "epoch": epoch + 1,
-            "logs": logs, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-        })
+        save_checkpoint(
+            resume_path,
+            {
+                "fingerprint": fingerprint,
+                "model_args": as_dict(model_args),
+                "epoch": epoch + 1,
+                "logs": logs,
+                "model": model.state_dict(),
+                "optimizer": optimizer.state_dict(),
+            },
+        )
         write_curve(curve, logs)
 
     n_lab = int(trainset.is_labeled.sum())
-    typer.echo(f"train {recursion}: {n_lab} labeled + {len(trainset) - n_lab} unlabeled samples, "
-               f"{train_args.epochs} epochs on {train_args.device}")
-    train(model, trainset, train_args, optimizer, start_epoch=start, on_epoch_end=on_epoch_end,
-          progress=progress)
+    typer.echo(
+        f"train {recursion}: {n_lab} labeled + {len(trainset) - n_lab} unlabeled samples, "
+        f"{train_args.epochs} epochs on {train_args.device}"
+    )
+    train(
+        model,
+        trainset,
+        train_args,
+        optimizer,
+        start_epoch=start,
+        on_epoch_end=on_epoch_end,
+        progress=progress,
+    )
     write_curve(curve, logs)
-    save_checkpoint(out, {
-        "model_args": as_dict(model_args), "config": config, "recursion": recursion,
-        "epochs": train_args.epochs, "model": {k: v.cpu() for k, v in model.state_dict().items()},
-    })
+    save_checkpoint(
+        out,
+        {
+            "model_args": as_dict(model_args),
+            "config": config,
+            "recursion": recursion,
+            "epochs": train_args.epochs,
+            "model": {k: v.cpu() for k, v in model.state_dict().items()},
+        },
+    )
     resume_path.unlink(missing_ok=True)
     last = logs[-1] if logs else {}
     typer.echo(f"wrote {out} (final loss_total {last.get('loss_total', float('nan')):.4f})")

@@ -28,7 +28,9 @@ def test_every_profile_loads(profile):
         node = cfg
         for part in key.split("."):
             node = getattr(node, part)
-        expected = float(value) if isinstance(node, float) and not isinstance(value, bool) else value
+        expected = (
+            float(value) if isinstance(node, float) and not isinstance(value, bool) else value
+        )
         assert node == expected, key
 
 
@@ -39,7 +41,9 @@ def test_tiny_profile_is_smaller():
 
 
 def test_overrides_are_typed():
-    cfg = load_config(PARAMS, ["train.epochs=3", "data.categories=[car,chair]", "search.sigma=0.02"])
+    cfg = load_config(
+        PARAMS, ["train.epochs=3", "data.categories=[car,chair]", "search.sigma=0.02"]
+    )
     assert cfg.train.epochs == 3 and cfg.data.categories == ["car", "chair"]
     assert cfg.search.sigma == pytest.approx(0.02)
 

@@ -18,8 +18,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "stages.cli", *args], cwd=ROOT,
-                          capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "stages.cli", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
 
 
 def synthetic_yaml() -> dict:
@@ -61,7 +66,9 @@ def test_cli_check_builtins_and_export():
     assert "synthetic:" in res.stdout
     res = run_cli("hulls", "export", "synthetic")
     assert res.returncode == 0
-    assert parse_hulls(res.stdout, "x") == load_hulls("synthetic").__class__("x", load_hulls("synthetic").categories)
+    assert parse_hulls(res.stdout, "x") == load_hulls("synthetic").__class__(
+        "x", load_hulls("synthetic").categories
+    )
 
 
 def test_keypoint_in_no_plane_is_named(tmp_path):
@@ -74,7 +81,9 @@ def test_keypoint_in_no_plane_is_named(tmp_path):
     res = run_cli("hulls", "check", str(path))
     assert res.returncode == 2
     lines = [ln for ln in res.stderr.splitlines() if ln]
-    assert any("category car" in ln and "left_front_wheel" in ln and "no plane" in ln for ln in lines)
+    assert any(
+        "category car" in ln and "left_front_wheel" in ln and "no plane" in ln for ln in lines
+    )
     assert "Traceback" not in res.stderr
 
 
@@ -82,7 +91,11 @@ def test_crossing_planes_are_named(tmp_path):
     data = synthetic_yaml()
     # a diagonal plane through the inside of the tv box crosses the screen and the back
     data["categories"]["tvmonitor"]["planes"]["diagonal"] = [
-        "front_bottom_left", "front_top_right", "back_top_right", "back_bottom_left"]
+        "front_bottom_left",
+        "front_top_right",
+        "back_top_right",
+        "back_bottom_left",
+    ]
     path = tmp_path / "hulls.yaml"
     path.write_text(yaml.safe_dump(data))
     res = run_cli("hulls", "check", str(path))
@@ -93,10 +106,18 @@ def test_crossing_planes_are_named(tmp_path):
 @pytest.mark.parametrize(
     ("mutate", "fragment"),
     [
-        (lambda d: d["categories"]["car"]["planes"].update(roof=["left_back_trunk", "left_back_trunk", "right_back_trunk"]),
-         "at least 3 distinct"),
-        (lambda d: d["categories"]["car"]["planes"].update(roof=["left_back_trunk", "nose", "right_back_trunk"]),
-         "keypoint nose is not among"),
+        (
+            lambda d: d["categories"]["car"]["planes"].update(
+                roof=["left_back_trunk", "left_back_trunk", "right_back_trunk"]
+            ),
+            "at least 3 distinct",
+        ),
+        (
+            lambda d: d["categories"]["car"]["planes"].update(
+                roof=["left_back_trunk", "nose", "right_back_trunk"]
+            ),
+            "keypoint nose is not among",
+        ),
         (lambda d: d["categories"]["car"]["keypoints"].append("left_back_trunk"), "listed twice"),
         (lambda d: d["categories"]["car"].update(extra=1), "exactly the fields"),
     ],
@@ -120,9 +141,13 @@ def test_coplanar_overlap_and_shared_edge():
 
     kps = ("a", "b", "c", "d", "e", "f")
     box = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 0, 0], [2, 1, 0]], float)
-    ok = HullSet("t", {"s": CategoryHull("s", kps, {"p": ("a", "b", "c", "d"), "q": ("b", "e", "f", "c")})})
+    ok = HullSet(
+        "t", {"s": CategoryHull("s", kps, {"p": ("a", "b", "c", "d"), "q": ("b", "e", "f", "c")})}
+    )
     assert check_hulls(ok, {"s": box}).ok  # meet along the shared edge b-c only
-    overlap = HullSet("t", {"s": CategoryHull("s", kps, {"p": ("a", "e", "f", "d"), "q": ("b", "e", "f", "c")})})
+    overlap = HullSet(
+        "t", {"s": CategoryHull("s", kps, {"p": ("a", "e", "f", "d"), "q": ("b", "e", "f", "c")})}
+    )
     assert not check_hulls(overlap, {"s": box}).ok  # q lies inside p
 
 

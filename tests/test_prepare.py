@@ -21,9 +21,22 @@ SMALL = ["--set", "data.n_train_per_category=12", "--set", "data.n_test_per_cate
 
 def prepare(out: Path, *extra: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "stages.cli", "prepare", "--params", str(ROOT / "params.yaml"),
-         *SMALL, *extra, "--out", str(out)],
-        cwd=ROOT, capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "stages.cli",
+            "prepare",
+            "--params",
+            str(ROOT / "params.yaml"),
+            *SMALL,
+            *extra,
+            "--out",
+            str(out),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
 
 
@@ -67,7 +80,9 @@ def test_deterministic(prepared, tmp_path):
     res = prepare(tmp_path)
     assert res.returncode == 0, res.stderr
     for split in ("train", "test"):
-        assert (tmp_path / f"{split}.parquet").read_bytes() == (prepared / f"{split}.parquet").read_bytes()
+        assert (tmp_path / f"{split}.parquet").read_bytes() == (
+            prepared / f"{split}.parquet"
+        ).read_bytes()
 
 
 def test_labeled_subsets_are_nested():
@@ -95,9 +110,25 @@ def test_show_writes_a_grid(prepared, tmp_path):
 
     out = tmp_path / "samples.png"
     res = subprocess.run(
-        [sys.executable, "-m", "stages.cli", "show", "--params", str(ROOT / "params.yaml"), *SMALL,
-         "--data", str(prepared / "train.parquet"), "--out", str(out), "--per-category", "2"],
-        cwd=ROOT, capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "stages.cli",
+            "show",
+            "--params",
+            str(ROOT / "params.yaml"),
+            *SMALL,
+            "--data",
+            str(prepared / "train.parquet"),
+            "--out",
+            str(out),
+            "--per-category",
+            "2",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert res.returncode == 0, res.stderr
     img = cv2.imread(str(out))

@@ -21,8 +21,15 @@ def encode_png(array: np.ndarray) -> bytes:
 
 def decode_png(data: bytes, channels: int, shape: tuple[int, int], where: str) -> np.ndarray:
     """Decode PNG bytes to ``(H, W, 3)`` RGB (channels=3) or ``(H, W)`` (channels=1) uint8."""
+    if not data:
+        raise DataError(f"{where}: missing (null or empty); expected PNG bytes")
     flag = cv2.IMREAD_COLOR if channels == 3 else cv2.IMREAD_UNCHANGED
-    img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flag) if data else None
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)  # we report it ourselves
+    try:
+        img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flag)
+    finally:
+        cv2.utils.logging.setLogLevel(level)
     if img is None:
         raise DataError(f"{where}: not a decodable PNG image")
     if channels == 3:

@@ -39,9 +39,7 @@ def _construct_unique(loader: _UniqueKeyLoader, node: yaml.MappingNode, deep: bo
     return loader.construct_mapping(node, deep=deep)
 
 
-_UniqueKeyLoader.add_constructor(
-    yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_unique
-)
+_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_unique)
 
 
 def _violations(data: object, source: str) -> list[str]:
@@ -83,7 +81,9 @@ def _violations(data: object, source: str) -> list[str]:
                 out.append(f"{pwhere}: keypoint {k} appears more than once in the polygon")
             distinct = {k for k in poly if k in seen}
             if len(distinct) < 3:
-                out.append(f"{pwhere}: needs at least 3 distinct known keypoints, has {len(distinct)}")
+                out.append(
+                    f"{pwhere}: needs at least 3 distinct known keypoints, has {len(distinct)}"
+                )
             covered |= distinct
         for k in kps:
             if k not in covered:
@@ -98,7 +98,7 @@ def parse_hulls(text: str, name: str, source: str | None = None) -> HullSet:
     """
     source = source or name
     try:
-        data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - SafeLoader subclass
+        data = yaml.load(text, Loader=_UniqueKeyLoader)
     except HullError as exc:
         err = HullError(f"{source}: {exc}")
         err.violations = [str(err)]

@@ -161,7 +161,10 @@ class HullSet:
     def plane_category(self) -> np.ndarray:
         """``(P,)`` int64 category index of every global plane."""
         return np.concatenate(
-            [np.full(c.num_planes, i, dtype=np.int64) for i, c in enumerate(self.categories.values())]
+            [
+                np.full(c.num_planes, i, dtype=np.int64)
+                for i, c in enumerate(self.categories.values())
+            ]
         )
 
     def keypoint_category(self) -> np.ndarray:

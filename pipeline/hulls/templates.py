@@ -42,7 +42,9 @@ def load_templates(path: str | Path, hulls: HullSet) -> dict[str, np.ndarray]:
         rows = []
         for k in cat.keypoints:
             v = entry[k]
-            if not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, int | float) for x in v)):
+            if not (
+                isinstance(v, list) and len(v) == 3 and all(isinstance(x, int | float) for x in v)
+            ):
                 raise UserError(f"{path}: {name}.{k}: expected [x, y, z] numbers, got {v!r}")
             rows.append(v)
         out[name] = np.asarray(rows, dtype=np.float64)
@@ -65,8 +67,8 @@ def builtin_templates(hulls: HullSet) -> dict[str, np.ndarray]:
 
     out = {}
     for name, cat in hulls.categories.items():
-        if name in synth_templates.CATEGORIES and tuple(
-            synth_templates.KEYPOINTS[name]
-        ) == tuple(cat.keypoints):
+        if name in synth_templates.CATEGORIES and tuple(synth_templates.KEYPOINTS[name]) == tuple(
+            cat.keypoints
+        ):
             out[name] = synth_templates.template(name)
     return out

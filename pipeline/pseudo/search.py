@@ -51,6 +51,7 @@ from pipeline.raster import render_planar_maps
 __all__ = ["SearchResult", "draw_noise", "search_pseudo_targets", "sigma_to_px"]
 
 UNCERTAIN = 255  # same value as pipeline.pseudo.agreement.UNCERTAIN
+_UNCERTAIN_LOCAL = -(1 << 40)  # below every certain label's local index (-1 - class_offset)
 
 
 class SearchResult(NamedTuple):
@@ -67,12 +68,12 @@ class SearchResult(NamedTuple):
 def _iou_counts_kernel(maps, labels, class_offset, n_planes, inter, vis_certain, lab_count):
     """One pass over every pixel of every map; see _iou_counts."""
     n_batch, n_q1, n_pix = maps.shape
-    local = np.empty(n_pix, dtype=np.int64)  # label as a local plane; -2 uncertain
+    local = np.empty(n_pix, dtype=np.int64)  # label as a local plane; _UNCERTAIN_LOCAL
     for b in range(n_batch):
         for j in range(n_pix):
             lab = labels[b, j]
             if lab == UNCERTAIN:
-                local[j] = -2
+                local[j] = _UNCERTAIN_LOCAL
             else:
                 local[j] = np.int64(lab) - (class_offset + 1)
                 if 0 <= local[j] < n_planes:
@@ -80,7 +81,7 @@ def _iou_counts_kernel(maps, labels, class_offset, n_planes, inter, vis_certain,
         for q in range(n_q1):
             for j in range(n_pix):
                 p = maps[b, q, j]
-                if p >= 0 and local[j] != -2:
+                if p >= 0 and local[j] != _UNCERTAIN_LOCAL:
                     vis_certain[b, q, p] += 1
                     if p == local[j]:
                         inter[b, q, p] += 1
