@@ -256,29 +256,48 @@ def mc_predict(
 ) -> MCPredictions:
     """MC-dropout inference (paper sec. 4.1): backbone, transformer and lifter run **once**
     per image in eval mode; the segmentation branch runs ``n_dropout`` times with dropout on,
-    all passes sharing one batched tensor (:meth:`PPHNet.segment_mc`)."""
+    all passes sharing one batched tensor (:meth:`PPHNet.segment_mc`).
+
+    Resolution: T_S predicts at stride 4 and its full-resolution logits are a bilinear x4
+    interpolation of those, so the per-pixel Welch test runs on the native stride-4 logits of
+    the N_D passes (16x fewer pixels than the interpolated maps). The results are brought to
+    image resolution by bilinear interpolation of the mean softmax (labels = its argmax) and of
+    the p-values; a pixel is certain when its interpolated p-value is below ``alpha`` and its
+    label equals the native label it lies in (so a certainty never refers to another class).
+    """
     from pipeline.pseudo.mc import mc_certainty
 
     dev = torch.device(device)
     model.eval()
     model.set_mc_dropout(True)
     chunks: dict[str, list] = {k: [] for k in MCPredictions._fields}
+    size = images.shape[1]
     try:
-        for start in tqdm(
-            range(0, len(images), batch_size), desc="mc-dropout", disable=not progress, leave=False
-        ):
+        for start in tqdm(range(0, len(images), batch_size), desc="mc-dropout",
+                          disable=not progress, leave=False):
             sl = slice(start, start + batch_size)
             x = torch.from_numpy(images[sl]).to(dev).permute(0, 3, 1, 2).float() / 255.0
             feats = model.forward_features(x)
-            out = model.forward_heads(
-                feats, torch.from_numpy(class_mask[sl]).to(dev), with_segmentation=False
-            )
-            logits = model.segment_mc(feats, n_dropout)  # (N_D, B, S, H, W)
-            mc = mc_certainty(logits.transpose(0, 1).float().cpu(), alpha)
+            out = model.forward_heads(feats, torch.from_numpy(class_mask[sl]).to(dev),
+                                      with_segmentation=False)
+            logits = model.segment_mc(feats, n_dropout, full_resolution=False)  # (N_D,B,S,h,w)
+            mc = mc_certainty(logits.transpose(0, 1).float().cpu(), alpha)  # native stride 4
+            mean_prob = logits.float().softmax(dim=2).mean(0)  # (B, S, h, w)
+            full_prob = torch.nn.functional.interpolate(
+                mean_prob, size=(size, size), mode="bilinear", align_corners=False)
+            best, labels = full_prob.max(dim=1)  # (B, H, W)
+            p_full = torch.nn.functional.interpolate(
+                torch.from_numpy(mc.p_value)[:, None], size=(size, size), mode="bilinear",
+                align_corners=False)[:, 0]
+            native = torch.from_numpy(mc.labels.astype(np.int64))[:, None].float()
+            native = torch.nn.functional.interpolate(native, size=(size, size), mode="nearest")
+            same = labels.cpu() == native[:, 0].long()
             chunks["keypoints_2d"].append(out.keypoints_2d.float().cpu().numpy())
             chunks["keypoints_3d"].append(out.keypoints_3d.float().cpu().numpy())
-            for name in ("labels", "certain", "p_value", "mean_prob"):
-                chunks[name].append(getattr(mc, name))
+            chunks["labels"].append(labels.to(torch.uint8).cpu().numpy())
+            chunks["certain"].append(((p_full < alpha) & same).numpy())
+            chunks["p_value"].append(p_full.numpy().astype(np.float32))
+            chunks["mean_prob"].append(best.cpu().numpy().astype(np.float32))
     finally:
         model.set_mc_dropout(False)
     return MCPredictions(*(np.concatenate(chunks[k]) for k in MCPredictions._fields))

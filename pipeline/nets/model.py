@@ -202,24 +202,28 @@ class PPHNet(nn.Module):
             raise RuntimeError("this model was built with with_segmentation = False")
         return self.segmentation(features)
 
-    def segment_mc(self, features: list[Tensor], n_samples: int) -> Tensor:
+    def segment_mc(
+        self, features: list[Tensor], n_samples: int, full_resolution: bool = True
+    ) -> Tensor:
         """``n_samples`` segmentation passes in one batched call (for MC dropout).
 
-        The features are repeated along the batch dimension, so every pass draws its own dropout
-        masks when dropout is active (training mode or ``set_mc_dropout(True)``).
+        The deterministic blocks in front of the first dropout run once; the rest runs on their
+        outputs repeated along the batch dimension, so every pass draws its own dropout masks
+        when dropout is active (training mode or ``set_mc_dropout(True)``).
 
         Args:
             features: ``[f4, f8, f16]`` for a batch of B images.
             n_samples: N_D.
+            full_resolution: bilinear x4 to the image size (False: native stride 4).
 
         Returns:
             logits ``(N_D, B, S, H, W)``.
         """
         if n_samples < 1:
             raise ValueError(f"n_samples must be >= 1, got {n_samples}")
-        b = features[0].shape[0]
-        logits = self.segment([f.repeat(n_samples, 1, 1, 1) for f in features])  # (N*B, S, H, W)
-        return logits.view(n_samples, b, *logits.shape[1:])
+        if self.segmentation is None:
+            raise RuntimeError("this model was built with with_segmentation = False")
+        return self.segmentation.forward_mc(features, n_samples, upsample=full_resolution)
 
     def set_mc_dropout(self, enabled: bool) -> None:
         """Keep the segmentation dropout active in eval mode (see SegmentationDecoder)."""

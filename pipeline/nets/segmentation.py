@@ -88,19 +88,46 @@ class SegmentationDecoder(nn.Module):
     def _drop(self, x: Tensor) -> Tensor:
         return F.dropout(x, self.dropout, training=self.training or self.mc_dropout)
 
-    def forward(self, features: list[Tensor]) -> Tensor:
-        """Args: features ``[f4 (B, c4, H/4, W/4), f8, f16]``.
+    def forward(self, features: list[Tensor], upsample: bool = True) -> Tensor:
+        """Args: features ``[f4 (B, c4, H/4, W/4), f8, f16]``; ``upsample=False`` returns the
+        logits at the decoder's native stride 4.
 
         Returns:
-            logits ``(B, S, H, W)`` with ``H = 4 * H/4``.
+            logits ``(B, S, H, W)`` with ``H = 4 * H/4`` (or ``(B, S, H/4, W/4)``).
         """
         f4, f8, f16 = features
-        x = self._drop(self.input_block(f16))  # (B, C, H/16, W/16)
-        for skip, skip_block, merge_block in zip(
-            (f8, f4), self.skip_blocks, self.merge_blocks, strict=True
-        ):
+        return self._decode(self.input_block(f16),
+                            [self.skip_blocks[0](f8), self.skip_blocks[1](f4)], upsample)
+
+    def forward_mc(self, features: list[Tensor], n_samples: int, upsample: bool = True) -> Tensor:
+        """``n_samples`` stochastic passes in one batched call (Monte Carlo dropout).
+
+        The blocks in front of a dropout (the input block on ``f16`` and the skip blocks) are
+        deterministic, so they run once per image; their outputs are repeated ``n_samples``
+        times along the batch and everything from the first dropout on runs per pass, each with
+        its own masks. Equal in distribution to ``n_samples`` calls of :meth:`forward`.
+
+        Returns:
+            logits ``(n_samples, B, S, H, W)`` (native stride 4 with ``upsample=False``).
+        """
+        f4, f8, f16 = features
+        b = f16.shape[0]
+
+        def rep(x: Tensor) -> Tensor:
+            return x.repeat(n_samples, 1, 1, 1)
+
+        x = rep(self.input_block(f16))
+        skips = [rep(self.skip_blocks[0](f8)), rep(self.skip_blocks[1](f4))]
+        logits = self._decode(x, skips, upsample)
+        return logits.view(n_samples, b, *logits.shape[1:])
+
+    def _decode(self, x: Tensor, skips: list[Tensor], upsample: bool) -> Tensor:
+        x = self._drop(x)  # (B, C, H/16, W/16)
+        for skip, merge_block in zip(skips, self.merge_blocks, strict=True):
             x = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False)
-            x = x + self._drop(skip_block(skip))
+            x = x + self._drop(skip)
             x = self._drop(merge_block(x))  # (B, C, H/8, W/8) then (B, C, H/4, W/4)
         logits = self.classifier(x)  # (B, S, H/4, W/4)
+        if not upsample:
+            return logits
         return F.interpolate(logits, scale_factor=4, mode="bilinear", align_corners=False)
