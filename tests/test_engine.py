@@ -70,6 +70,9 @@ def test_mc_predict_shapes_and_zero_dropout():
                      progress=False)
     assert out.labels.shape == (4, 32, 32) and out.certain.dtype == bool
     assert out.keypoints_2d.shape == (4, K, 2) and np.isfinite(out.p_value).all()
-    # without dropout all passes agree: certain wherever the two best classes' logits differ
+    # without dropout all passes agree: p = 0 wherever the two best classes' logits differ;
+    # certainty is further limited to pixels whose label matches the native-resolution label
     det = mc_predict(small_model(dropout=0.0), images, cm, 6, 0.05, 3, progress=False)
-    assert det.certain.mean() > 0.99
+    assert (det.p_value < 1e-9).mean() > 0.99
+    assert not (det.certain & (det.p_value >= 0.05)).any()
+    assert det.certain.mean() > 0.8
