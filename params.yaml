@@ -8,7 +8,7 @@ data:
   hulls: synthetic           # built-in hull set name or a hull file path
   categories: []             # empty: every category of the hull set
   image_size: 64
-  n_train_per_category: 300
+  n_train_per_category: 200
   n_test_per_category: 60
   labeled_fraction: 0.1      # in (0, 1]; chosen per category, nested across fractions
   seed: 0
@@ -55,9 +55,9 @@ model:
   detach_lifter_input: false
 
 train:
-  epochs: 30                 # recursion 0
-  recursion_epochs: 3        # each recursion r > 0, fine-tuning the previous model
-  steps_per_epoch: 0         # 0: one pass over the samples used
+  epochs: 20                 # recursion 0
+  recursion_epochs: 5        # each recursion r > 0, fine-tuning the previous model
+  steps_per_epoch: 20        # 0: one pass over the samples used
   batch_size: 32
   unlabeled_fraction: 0.5
   lr: 0.001

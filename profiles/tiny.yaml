@@ -6,6 +6,7 @@ data:
 train:
   epochs: 2
   batch_size: 16
+  steps_per_epoch: 0
   recursion_epochs: 1
 infer:
   n_dropout: 8
