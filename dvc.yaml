@@ -33,6 +33,9 @@ stages:
       - stages/evaluate.py
       - pipeline/evaluation.py
       - pipeline/metrics.py
+      - pipeline/data/prepared.py
+      - pipeline/checkpoint.py
+      - pipeline/coords.py
       - data/prepared
     params:
       - data
@@ -51,6 +54,9 @@ stages:
       - stages/build.py
       - pipeline/engine.py
       - pipeline/trainset.py
+      - pipeline/data
+      - pipeline/checkpoint.py
+      - pipeline/coords.py
       - pipeline/losses.py
       - pipeline/nets
       - pipeline/geometry.py
@@ -75,6 +81,9 @@ stages:
       - stages/evaluate.py
       - pipeline/evaluation.py
       - pipeline/metrics.py
+      - pipeline/data/prepared.py
+      - pipeline/checkpoint.py
+      - pipeline/coords.py
       - pipeline/engine.py
       - pipeline/nets
       - models/r0/model.pt
@@ -100,10 +109,14 @@ stages:
         --out data/${key}/mc
       deps:
         - stages/infer.py
+        - stages/build.py
         - pipeline/engine.py
         - pipeline/pseudo/mc.py
         - pipeline/pseudo/welch.py
-        - pipeline/data/pseudo_io.py
+        - pipeline/data
+        - pipeline/coords.py
+        - pipeline/checkpoint.py
+        - pipeline/trainset.py
         - pipeline/nets
         - models/${item.prev}/model.pt
         - data/prepared/train.parquet
@@ -125,10 +138,14 @@ stages:
         --metrics-out reports/${key}/filter.json
       deps:
         - stages/filter.py
+        - stages/pseudo_common.py
+        - pipeline/pseudolabel.py
+        - pipeline/pseudo_metrics.py
         - pipeline/pseudo/visibility.py
         - pipeline/pseudo/agreement.py
+        - pipeline/pseudo/mc.py
         - pipeline/raster.py
-        - pipeline/data/pseudo_io.py
+        - pipeline/data
         - data/${key}/mc
         - data/prepared/train.parquet
       params:
@@ -148,9 +165,12 @@ stages:
         --out data/${key}/targets --metrics-out reports/${key}/search.json
       deps:
         - stages/search.py
+        - stages/pseudo_common.py
+        - pipeline/pseudolabel.py
+        - pipeline/pseudo_metrics.py
         - pipeline/pseudo/search.py
         - pipeline/raster.py
-        - pipeline/data/pseudo_io.py
+        - pipeline/data
         - data/${key}/mc
         - data/${key}/filtered
         - data/prepared/train.parquet
@@ -205,6 +225,9 @@ stages:
         - stages/evaluate.py
         - pipeline/evaluation.py
         - pipeline/metrics.py
+        - pipeline/data/prepared.py
+        - pipeline/checkpoint.py
+        - pipeline/coords.py
         - pipeline/engine.py
         - pipeline/nets
         - models/${key}/model.pt

@@ -4,6 +4,20 @@ Glue between the per-category kernels of :mod:`pipeline.pseudo` and dataset-wide
 samples are grouped by category (each category has its own planes and class offset), each
 group runs through the batched kernels, and results are scattered back in sample order.
 Keypoints here are **category-local, in pixels**, as stored in the pseudo-label artifacts.
+
+Randomness is per sample: the search noise of sample ``s`` is drawn from
+``category_rng(seed, "search", s)`` (its ``sample_id``) and handed to the batched kernel as
+``noise=``, so a sample's targets do not depend on which other samples share its category
+batch, shard or process (:mod:`pipeline.distributed`).
+
+A departure from a literal reading of the paper, measured: plane agreement (sec. 4.1) marks
+uncertain every pixel where the planar map of the predicted 2D keypoints disagrees with the
+segmentation, so on the remaining certain pixels the reference map of the search (sec. 4.2)
+has IoU 1 and no noisy candidate can beat it: the search never moves a keypoint (observed on
+the default profile: 0.0 % of keypoints moved in r1). The segmentation branch is trained on
+the fully filtered L_E; the search scores candidates against L_E *before* plane agreement (MC
+certainty and visibility applied), which keeps the segmentation's evidence where it
+disagrees with the current keypoints.
 """
 
 from __future__ import annotations
@@ -17,12 +31,13 @@ from pipeline.errors import DataError
 from pipeline.hulls import HullSet
 from pipeline.pseudo.agreement import make_pseudo_labels
 from pipeline.pseudo.mc import MCResult
-from pipeline.pseudo.search import search_pseudo_targets
+from pipeline.pseudo.search import draw_noise, search_pseudo_targets
 from pipeline.pseudo.visibility import estimate_visibility
 
 
 class FilterOutput(NamedTuple):
-    pseudo_labels: np.ndarray  # (N, H, W) uint8, 255 uncertain
+    pseudo_labels: np.ndarray  # (N, H, W) uint8, 255 uncertain: L_E, trains T_S
+    search_labels: np.ndarray  # (N, H, W) uint8: L_E before plane agreement, for the search
     direction: np.ndarray  # (N,) int8
     plane_visible: list[np.ndarray]  # N arrays (s_z,) bool
     agreement: np.ndarray  # (N, 2) float32
@@ -63,6 +78,7 @@ def filter_pseudo_labels(
     _check_finite("keypoints_3d", keypoints_3d, sample_ids, where)
     n, h, w = labels.shape
     out_labels = np.full((n, h, w), 255, np.uint8)
+    search_labels = np.full((n, h, w), 255, np.uint8)
     direction = np.ones(n, np.int8)
     agreement = np.zeros((n, 2), np.float32)
     visible: list[np.ndarray] = [np.zeros(0, bool)] * n
@@ -85,25 +101,22 @@ def filter_pseudo_labels(
             certain[rows],
             np.zeros((len(rows), h, w), np.float32),
         )
-        pl = make_pseudo_labels(
-            mc,
-            kp2,
-            vis.depths,
-            vis.plane_visible,
-            planes,
-            offset,
-            h,
-            w,
-            use_mc=use_mc,
-            use_visibility=use_visibility,
-            use_agreement=use_agreement,
-        )
+        args = (mc, kp2, vis.depths, vis.plane_visible, planes, offset, h, w)
+        pl = make_pseudo_labels(*args, use_mc=use_mc, use_visibility=use_visibility,
+                                use_agreement=use_agreement)
+        # The search compares planes rendered from noisy 2D keypoints with the labels; after
+        # plane agreement every certain pixel agrees with the reference map by construction,
+        # so the reference would always win. The search therefore sees the labels before that
+        # step (MC certainty and visibility only); see pipeline/pseudolabel docstring.
+        sl = make_pseudo_labels(*args, use_mc=use_mc, use_visibility=use_visibility,
+                                use_agreement=False)
         out_labels[rows] = pl.labels
+        search_labels[rows] = sl.labels
         direction[rows] = vis.direction
         agreement[rows] = vis.agreement.astype(np.float32)
         for j, i in enumerate(rows):
             visible[i] = vis.plane_visible[j]
-    return FilterOutput(out_labels, direction, visible, agreement)
+    return FilterOutput(out_labels, search_labels, direction, visible, agreement)
 
 
 def search_targets(
@@ -136,6 +149,11 @@ def search_targets(
         if enabled:
             kp3 = np.stack([keypoints_3d[i] for i in rows]).astype(np.float64)
             depths = direction[rows, None].astype(np.float64) * kp3[..., 2]
+            k = kp2.shape[1]
+            noise = np.zeros((len(rows), n_candidates, k, 2))  # (B, n_Q, K, 2) pixels
+            for j, i in enumerate(rows):
+                noise[j] = draw_noise(category_rng(seed, "search", sample_ids[i]), 1,
+                                      n_candidates, k, sigma * w)[0]
             r = search_pseudo_targets(
                 kp2,
                 depths,
@@ -144,7 +162,7 @@ def search_targets(
                 hulls.class_offset(cat),
                 n_candidates=n_candidates,
                 sigma_px=sigma * w,
-                rng=category_rng(seed, "search", cat),
+                noise=noise,
             )
             parts = (r.targets, r.chosen_plane, r.chosen_candidate, r.iou, r.moved)
         else:

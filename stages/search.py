@@ -1,5 +1,13 @@
 """``pph search -r rK``: 2D pseudo-targets by the exploration-exploitation search over noisy
-planar maps (paper eqs. 6-8), to ``data/<rK>/targets/``."""
+planar maps (paper eqs. 6-8), to ``data/<rK>/targets/``.
+
+Shards (:mod:`pipeline.distributed`): sorted by ``sample_id``, sample ``i`` goes to shard
+``i mod N``; each sample's noise is drawn from ``(search.seed, sample_id)``
+(:func:`pipeline.pseudolabel.search_targets`), so a sample's targets do not depend on its
+shard. Under ``torchrun`` every rank is a shard and rank 0 merges and writes the metrics; with
+separate processes run ``--shard-index I --shard-count N`` for each ``I``, then the same command
+with ``--merge --shard-count N``. The merged artifact and metrics equal a single process's.
+"""
 
 from __future__ import annotations
 
@@ -10,14 +18,44 @@ from typing import Annotated
 import numpy as np
 import typer
 
+from pipeline import distributed
 from pipeline.atomic import atomic_dir, write_text
-from pipeline.data.prepared import load_prepared
-from pipeline.data.pseudo_io import align, decode_maps, read_artifact, write_part
+from pipeline.data.prepared import PreparedData, load_prepared
+from pipeline.data.pseudo_io import (
+    align,
+    decode_maps,
+    merge_shards,
+    read_artifact,
+    write_part,
+    write_shard,
+)
+from pipeline.hulls import HullSet
 from pipeline.pseudo_metrics import target_quality
 from pipeline.pseudolabel import search_targets
 from stages.common import ParamsOpt, RecursionOpt, SetOpt, config_from, user_errors
+from stages.config import as_dict
 from stages.prepare import hulls_for
 from stages.pseudo_common import read_mc
+
+ShardIndexOpt = Annotated[
+    int | None, typer.Option(help="run shard I of --shard-count N (separate processes)")
+]
+ShardCountOpt = Annotated[int | None, typer.Option(help="number of shards N")]
+MergeOpt = Annotated[bool, typer.Option(help="merge the N staged shards into --out")]
+
+
+def write_metrics(path: Path, recursion: str, predictions: list[np.ndarray],
+                  targets: list[np.ndarray], moved: list[np.ndarray], unl: PreparedData,
+                  hulls: HullSet) -> None:
+    """``reports/<rK>/search.json`` from every unlabeled sample's (``unl``'s order) prediction
+    and target ``(k_z, 2)`` pixels and moved flags ``(k_z,)``."""
+    gt = [unl.keypoints_2d[i, hulls.keypoint_slice(c)] for i, c in enumerate(unl.categories)]
+    q = target_quality(predictions, targets, moved, gt, unl.categories)
+    write_text(path, json.dumps(q, indent=2, sort_keys=True) + "\n")
+    typer.echo(
+        f"{recursion}: targets for {len(unl)} samples, moved {q['moved_fraction']['mean']:.1%}, "
+        f"2D error {q['error_before_px']['mean']:.2f} -> {q['error_after_px']['mean']:.2f} px"
+    )
 
 
 @user_errors
@@ -37,50 +75,81 @@ def command(
         "reports/r1/search.json"
     ),
     progress: Annotated[bool, typer.Option(help="progress bars")] = True,
+    shard_index: ShardIndexOpt = None,
+    shard_count: ShardCountOpt = None,
+    merge: MergeOpt = False,
 ) -> None:
     """Write per sample and keypoint the target, chosen plane and candidate, IoU, moved."""
+    env = distributed.from_env()
+    shard = distributed.resolve_shard(shard_index, shard_count, merge, env)
+    distributed.init(env, "cpu")  # torchrun: a gloo group, only for the barriers of the merge
+    try:
+        _search(shard, env, recursion, params, set_, mc, labels, data, out, metrics_out)
+    finally:
+        distributed.shutdown()
+
+
+def _search(shard: distributed.Shard, env: distributed.DistEnv, recursion: str, params: Path,
+            set_: list[str] | None, mc: Path, labels: Path, data: Path, out: Path,
+            metrics_out: Path) -> None:
     cfg = config_from(params, set_)
     s = cfg.search
     hulls = hulls_for(cfg.data)
     prepared = load_prepared(data, hulls)
     unl = prepared.subset(~prepared.is_labeled)
-    rows = read_mc(mc, unl, hulls)
-    ft, _ = read_artifact(labels, "filtered")
-    fi = align(ft, unl, labels)
-    pseudo = decode_maps(
-        [ft.column("pseudo_label_png")[int(i)].as_py() for i in fi], unl, "pseudo_label_png", labels
-    )
-    direction = np.asarray([ft.column("direction")[int(i)].as_py() for i in fi], np.int8)
-    res = search_targets(
-        hulls,
-        unl.categories,
-        rows.keypoints_2d,
-        rows.keypoints_3d,
-        direction,
-        pseudo,
-        unl.sample_ids,
-        s.n_candidates,
-        s.sigma,
-        s.seed,
-        enabled=s.enabled,
-        where=str(mc),
-    )
-    cols = {
-        "sample_id": unl.sample_ids,
-        "category": unl.categories,
-        "targets_2d": [t.reshape(-1).astype(np.float32) for t in res.targets],
-        "chosen_plane": [c.astype(np.int16).tolist() for c in res.chosen_plane],
-        "chosen_candidate": [c.astype(np.int16).tolist() for c in res.chosen_candidate],
-        "iou": [c.astype(np.float32) for c in res.iou],
-        "moved": [m.tolist() for m in res.moved],
-    }
-    with atomic_dir(out) as tmp:
-        write_part(tmp, "targets", cols, {"recursion": recursion, "enabled": s.enabled})
-    gt = [unl.keypoints_2d[i, hulls.keypoint_slice(c)] for i, c in enumerate(unl.categories)]
-    quality = target_quality(rows.keypoints_2d, res.targets, res.moved, gt, unl.categories)
-    write_text(metrics_out, json.dumps(quality, indent=2, sort_keys=True) + "\n")
-    q = quality
-    typer.echo(
-        f"{recursion}: targets for {len(unl)} samples, moved {q['moved_fraction']['mean']:.1%}, "
-        f"2D error {q['error_before_px']['mean']:.2f} -> {q['error_after_px']['mean']:.2f} px"
-    )
+    extra = {"recursion": recursion, "enabled": s.enabled}
+    key = distributed.run_key("search", as_dict(cfg), [mc, labels, data], **extra)
+    if not shard.merge_only:
+        mine = unl if shard.single else unl.subset(
+            distributed.shard_positions(unl.sample_ids, shard.index, shard.count))
+        rows = read_mc(mc, mine, hulls)
+        ft, _ = read_artifact(labels, "filtered")
+        fi = align(ft, mine, labels)
+        pseudo = decode_maps([ft.column("search_label_png")[int(i)].as_py() for i in fi], mine,
+                             "search_label_png", labels)
+        direction = np.asarray([ft.column("direction")[int(i)].as_py() for i in fi], np.int8)
+        res = search_targets(
+            hulls,
+            mine.categories,
+            rows.keypoints_2d,
+            rows.keypoints_3d,
+            direction,
+            pseudo,
+            mine.sample_ids,
+            s.n_candidates,
+            s.sigma,
+            s.seed,
+            enabled=s.enabled,
+            where=str(mc),
+        )
+        cols = {
+            "sample_id": mine.sample_ids,
+            "category": mine.categories,
+            "targets_2d": [t.reshape(-1).astype(np.float32) for t in res.targets],
+            "chosen_plane": [c.astype(np.int16).tolist() for c in res.chosen_plane],
+            "chosen_candidate": [c.astype(np.int16).tolist() for c in res.chosen_candidate],
+            "iou": [c.astype(np.float32) for c in res.iou],
+            "moved": [m.tolist() for m in res.moved],
+        }
+        if shard.single:
+            with atomic_dir(out) as tmp:
+                write_part(tmp, "targets", cols, extra)
+            write_metrics(metrics_out, recursion, rows.keypoints_2d, res.targets, res.moved, unl,
+                          hulls)
+            return
+        write_shard(out, "targets", cols, extra, shard.index, shard.count, key)
+        typer.echo(f"{recursion}: targets for {len(mine)} samples "
+                   f"(shard {shard.index} of {shard.count})")
+        if not shard.torchrun:
+            return
+        distributed.barrier()  # every shard is staged
+    if env.is_main:
+        merge_shards(out, "targets", shard.count, key)
+        table, _ = read_artifact(out, "targets")
+        idx = align(table, unl, out)
+        targets = [np.asarray(table.column("targets_2d")[int(i)].as_py(), np.float32)
+                   .reshape(-1, 2) for i in idx]
+        moved = [np.asarray(table.column("moved")[int(i)].as_py(), bool) for i in idx]
+        write_metrics(metrics_out, recursion, read_mc(mc, unl, hulls).keypoints_2d, targets,
+                      moved, unl, hulls)
+    distributed.barrier()  # no rank exits before the artifact is merged

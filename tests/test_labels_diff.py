@@ -39,7 +39,8 @@ def base_sample(sid: str, cat: str) -> dict:
 
 def write_version(root: Path, samples: list[dict]) -> LabelsVersion:
     """``root/filtered`` and ``root/targets`` artifacts of ``samples``, read back."""
-    cols_f = {"sample_id": [], "category": [], "pseudo_label_png": [], "direction": [],
+    cols_f = {"sample_id": [], "category": [], "pseudo_label_png": [], "search_label_png": [],
+              "direction": [],
               "plane_visible": [], "agreement": []}
     cols_t = {"sample_id": [], "category": [], "targets_2d": [], "chosen_plane": [],
               "chosen_candidate": [], "iou": [], "moved": []}
@@ -49,6 +50,7 @@ def write_version(root: Path, samples: list[dict]) -> LabelsVersion:
             cols["sample_id"].append(s["sample_id"])
             cols["category"].append(s["category"])
         cols_f["pseudo_label_png"].append(encode_png(s["label"]))
+        cols_f["search_label_png"].append(encode_png(s["label"]))
         cols_f["direction"].append(s["direction"])
         cols_f["plane_visible"].append([True] * n_planes)
         cols_f["agreement"].append([0.5, 0.25])

@@ -9,23 +9,36 @@ in pixels; maps are PNG (lossless); p-values are float16 bytes.
 labels_png (most probable class M by mean softmax), certain_png (1 where Welch p < alpha),
 p_value_f16 (H*W float16 little-endian), mean_prob_png (mean softmax of M, x255).
 
-``filtered`` v1 (stage ``filter``): sample_id, category, pseudo_label_png (255 uncertain),
+``filtered`` v2 (stage ``filter``): sample_id, category, pseudo_label_png (255 uncertain),
+search_label_png (the same before plane agreement: what the search scores against),
 direction (int8: +1 predicted depth, -1 reversed), plane_visible (s_z bools), agreement
 (2 floats: predicted, reversed).
 
 ``targets`` v1 (stage ``search``): sample_id, category, targets_2d (k_z*2 pixels),
 chosen_plane (k_z int16, local plane index or -1), chosen_candidate (k_z int16; 0 = the
 reference map, -1 none), iou (k_z float32, NaN none), moved (k_z bools).
+
+Shards (see :mod:`pipeline.distributed`). A sharded stage never writes into the artifact
+directory ``<dir>/<name>``: shard ``I`` of ``N`` writes ``part-0000I.parquet`` (atomically) into
+the staging directory ``<dir>/.<name>.tmp-shards/`` (ignored by DVC through the ``.*.tmp-*``
+pattern of ``.dvcignore``), with ``pph.extra.shard = {index, count, key}``. The merge
+(:func:`merge_shards`) checks that parts ``0..N-1`` are all there with the same count and run
+key, concatenates them, sorts by ``sample_id``, drops the ``shard`` entry and writes the one part
+``part-00000.parquet`` of the artifact through :func:`pipeline.atomic.atomic_dir` (so the output
+path only ever holds a complete artifact), byte-identical to a single-process run, then removes
+the staging directory.
 """
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from pipeline.atomic import atomic_dir
 from pipeline.data.parquet import read_table, write_table
 from pipeline.data.png import decode_png
 from pipeline.data.prepared import PreparedData
@@ -40,6 +53,7 @@ MC_SCHEMA = pa.schema([
 ])
 FILTERED_SCHEMA = pa.schema([
     ("sample_id", pa.string()), ("category", pa.string()), ("pseudo_label_png", pa.binary()),
+    ("search_label_png", pa.binary()),
     ("direction", pa.int8()), ("plane_visible", pa.list_(pa.bool_())),
     ("agreement", pa.list_(pa.float32())),
 ])
@@ -50,7 +64,7 @@ TARGETS_SCHEMA = pa.schema([
     ("moved", pa.list_(pa.bool_())),
 ])
 SCHEMAS = {"mc": MC_SCHEMA, "filtered": FILTERED_SCHEMA, "targets": TARGETS_SCHEMA}
-VERSION = 1
+VERSION = 2  # v2: filtered gained search_label_png
 
 
 def part_name(shard: int) -> str:
@@ -94,6 +108,58 @@ def merge_parts(directory: Path, kind: str) -> None:
     for p in parts:
         if p.name != part_name(0):
             p.unlink()
+
+
+def staging_dir(out: Path) -> Path:
+    """Where the shards of artifact ``out`` are staged before the merge."""
+    out = Path(out)
+    return out.with_name(f".{out.name}.tmp-shards")
+
+
+def write_shard(out: Path, kind: str, columns: dict[str, list], extra: dict, index: int,
+                count: int, key: str) -> Path:
+    """Write shard ``index`` of ``count`` of artifact ``out`` into its staging directory."""
+    staging = staging_dir(out)
+    staging.mkdir(parents=True, exist_ok=True)
+    shard = {"index": int(index), "count": int(count), "key": key}
+    return write_part(staging, kind, columns, {**extra, "shard": shard}, shard=index)
+
+
+def merge_shards(out: Path, kind: str, count: int, key: str) -> Path:
+    """Merge the ``count`` staged shards of ``out`` into the artifact directory ``out``.
+
+    Raises DataError naming the staging directory when a shard is missing or was written by
+    another run (other shard count, config or inputs). Returns ``out``.
+    """
+    out = Path(out)
+    staging = staging_dir(out)
+    tables, extras = [], []
+    for i in range(count):
+        path = staging / part_name(i)
+        if not path.is_file():
+            raise DataError(f"{staging}: shard {i} of {count} missing ({path.name}); run "
+                            f"--shard-index {i} --shard-count {count} first")
+        table, extra = read_table(path, kind, VERSION, SCHEMAS[kind])
+        shard = extra.pop("shard", None) or {}
+        if shard.get("count") != count or shard.get("index") != i:
+            raise DataError(f"{path}: field pph.extra.shard: written as shard "
+                            f"{shard.get('index')} of {shard.get('count')}, expected {i} of "
+                            f"{count}")
+        if shard.get("key") != key:
+            raise DataError(f"{path}: field pph.extra.shard.key: from another run (config or "
+                            f"inputs changed); re-run shard {i}")
+        tables.append(table.select(SCHEMAS[kind].names))
+        extras.append(extra)
+    if any(e != extras[0] for e in extras):
+        raise DataError(f"{staging}: shards disagree on their metadata; re-run every shard")
+    table = pa.concat_tables(tables)
+    cols = {name: table.column(name).to_pylist() for name in table.schema.names}
+    if len(set(cols["sample_id"])) != len(cols["sample_id"]):
+        raise DataError(f"{staging}: field sample_id: a sample is in two shards")
+    with atomic_dir(out) as tmp:
+        write_part(tmp, kind, cols, extras[0], shard=0)
+    shutil.rmtree(staging, ignore_errors=True)
+    return out
 
 
 def align(table: pa.Table, data: PreparedData, directory: Path) -> np.ndarray:
