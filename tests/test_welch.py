@@ -153,10 +153,10 @@ def test_input_errors():
 
 
 def _spread_ok(x):
-    """Constant, or a spread well above rounding noise whose square does not underflow
-    (where scipy itself is reliable)."""
+    """Constant, or a spread well above rounding noise whose variance's square does not
+    underflow in scipy's Welch-Satterthwaite df (spread > 1e-70; where scipy is reliable)."""
     lo, hi = x.min(), x.max()
-    return lo == hi or ((hi - lo) > 1e-6 * max(abs(lo), abs(hi)) and hi - lo > 1e-150)
+    return lo == hi or ((hi - lo) > 1e-6 * max(abs(lo), abs(hi)) and hi - lo > 1e-70)
 
 
 sample = hnp.arrays(np.float64, st.integers(2, 8),
