@@ -3,8 +3,9 @@
 # the unlabeled samples into pseudo-labels and retrains:
 #   infer@rK -> filter@rK -> search@rK -> train@rK -> evaluate@rK
 # Every stage lists its own module and the library code it uses, and exactly the params it
-# reads. On a GPU cluster, replace `pph` in a cmd by the launcher of your choice, e.g.
-#   torchrun --nproc_per_node 8 -m stages.cli train ...   (see README, "Scaling out").
+# reads. The stages that can run distributed (train_r0, train, infer, filter, search) start
+# with `${launcher}`: `python` in params.yaml; on a cluster e.g.
+# `torchrun --standalone --nproc_per_node 8` (README "Scaling out", docs/scaling.md).
 stages:
   prepare:
     cmd: python -m stages.cli prepare --out data/prepared
@@ -47,10 +48,11 @@ stages:
 
   train_r0:
     cmd: >-
-      python -m stages.cli train -r r0 --no-progress --out models/r0/model.pt
+      ${launcher} -m stages.cli train -r r0 --no-progress --out models/r0/model.pt
       --curve reports/r0/train_log.csv
     deps:
       - stages/train.py
+      - pipeline/distributed.py
       - stages/build.py
       - pipeline/engine.py
       - pipeline/trainset.py
@@ -105,10 +107,11 @@ stages:
     foreach: ${recursions}
     do:
       cmd: >-
-        python -m stages.cli infer -r ${key} --no-progress --model models/${item.prev}/model.pt
+        ${launcher} -m stages.cli infer -r ${key} --no-progress --model models/${item.prev}/model.pt
         --out data/${key}/mc
       deps:
         - stages/infer.py
+        - pipeline/distributed.py
         - stages/build.py
         - pipeline/engine.py
         - pipeline/pseudo/mc.py
@@ -134,10 +137,11 @@ stages:
     foreach: ${recursions}
     do:
       cmd: >-
-        python -m stages.cli filter -r ${key} --no-progress --mc data/${key}/mc --out data/${key}/filtered
+        ${launcher} -m stages.cli filter -r ${key} --no-progress --mc data/${key}/mc --out data/${key}/filtered
         --metrics-out reports/${key}/filter.json
       deps:
         - stages/filter.py
+        - pipeline/distributed.py
         - stages/pseudo_common.py
         - pipeline/pseudolabel.py
         - pipeline/pseudo_metrics.py
@@ -161,10 +165,11 @@ stages:
     foreach: ${recursions}
     do:
       cmd: >-
-        python -m stages.cli search -r ${key} --no-progress --mc data/${key}/mc --labels data/${key}/filtered
+        ${launcher} -m stages.cli search -r ${key} --no-progress --mc data/${key}/mc --labels data/${key}/filtered
         --out data/${key}/targets --metrics-out reports/${key}/search.json
       deps:
         - stages/search.py
+        - pipeline/distributed.py
         - stages/pseudo_common.py
         - pipeline/pseudolabel.py
         - pipeline/pseudo_metrics.py
@@ -187,11 +192,12 @@ stages:
     foreach: ${recursions}
     do:
       cmd: >-
-        python -m stages.cli train -r ${key} --no-progress --init models/${item.prev}/model.pt
+        ${launcher} -m stages.cli train -r ${key} --no-progress --init models/${item.prev}/model.pt
         --labels data/${key}/filtered --targets data/${key}/targets
         --out models/${key}/model.pt --curve reports/${key}/train_log.csv
       deps:
         - stages/train.py
+        - pipeline/distributed.py
         - stages/build.py
         - pipeline/engine.py
         - pipeline/trainset.py

@@ -70,8 +70,9 @@ train:
   w_unlabeled: 1.0
   seed: 0
   num_threads: 2
-  device: cpu                # auto | cpu | cuda
-  amp: false
+  device: cpu                # auto | cpu | cuda (torchrun: rank r uses cuda:LOCAL_RANK)
+  amp: false                 # mixed precision, CUDA only
+  sync_batchnorm: false      # torchrun on CUDA: SyncBatchNorm over the global batch
   augment_flip: false
   full_labels_no_segmentation: true
   fresh_start_each_recursion: false
@@ -99,6 +100,11 @@ evaluate:
 
 report:
   gallery_samples: 16
+
+# Launcher of the stages that can run on several processes (train, infer, filter, search),
+# for dvc.yaml's `cmd: ${launcher} -m stages.cli ...`: `python` (one process) or e.g.
+# `torchrun --nproc_per_node 8` (README, "Scaling out"; docs/scaling.md).
+launcher: python
 
 recursions:
   r1: {prev: r0}

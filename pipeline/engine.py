@@ -7,12 +7,20 @@ unlabeled ones with their pseudo-labels. An epoch is one pass over all training 
 epoch ``e`` and every random draw inside it (dropout, lifter augmentation) derive from
 ``(seed, e)`` only, so a run resumed from the checkpoint of epoch ``e - 1`` continues exactly as
 an uninterrupted one would.
+
+Data parallel (under torchrun, see :mod:`pipeline.distributed`): when a process group with
+``world_size > 1`` is initialised, :func:`train` wraps the model in DistributedDataParallel and
+each rank trains on ``batch[rank::world_size]`` of every global batch of :func:`epoch_batches`
+(the same batches, in the same order, as one process); the logged losses are averaged over the
+ranks. Dropout and augmentation draws are seeded per rank. MC inference (:func:`mc_predict`)
+seeds each batch from ``(seed, global batch number)`` when given a seed, so its result does not
+depend on which process runs which batch.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -59,6 +67,7 @@ class TrainArgs:
     seed: int = 0
     device: str = "cpu"
     amp: bool = False
+    sync_batchnorm: bool = False  # distributed CUDA runs only (pipeline.distributed)
 
 
 def epoch_batches(
@@ -141,19 +150,31 @@ def train(
 ) -> list[dict[str, float]]:
     """Train ``model`` in place from ``start_epoch`` to ``args.epochs``; returns epoch logs.
 
-    ``on_epoch_end(epoch, log)`` runs after each epoch (checkpointing, curves). A non-finite
-    loss stops with :class:`FloatingPointError` naming the term.
+    ``on_epoch_end(epoch, log)`` runs after each epoch (checkpointing, curves) on every rank;
+    under a process group the caller writes files on rank 0 only. A non-finite loss stops with
+    :class:`FloatingPointError` naming the term (torchrun then stops the other ranks).
     """
+    from pipeline import distributed
+
     device = torch.device(args.device)
     criterion = Criterion()
     use_amp = args.amp and device.type == "cuda"
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
+    rank, world = distributed.rank_and_world()
+    if world > 1 and args.batch_size % world:
+        raise ValueError(
+            f"train.batch_size {args.batch_size} is the global batch; it must be a multiple "
+            f"of the world size {world}"
+        )
+    net = model
+    if world > 1:
+        net = distributed.wrap_ddp(model, args.device, args.sync_batchnorm)
     logs = []
     for epoch in range(start_epoch, args.epochs):
         for group in optimizer.param_groups:
             group["lr"] = lr_at(args, epoch)
-        torch.manual_seed(args.seed * 100003 + epoch)
-        model.train()
+        torch.manual_seed(args.seed * 100003 + epoch + distributed.RANK_SEED_STRIDE * rank)
+        net.train()
         batches = epoch_batches(
             data.is_labeled,
             args.batch_size,
@@ -164,12 +185,15 @@ def train(
         )
         sums: dict[str, float] = {}
         bar = tqdm(
-            batches, desc=f"epoch {epoch + 1}/{args.epochs}", disable=not progress, leave=False
+            batches,
+            desc=f"epoch {epoch + 1}/{args.epochs}",
+            disable=not progress or rank != 0,
+            leave=False,
         )
         for index in bar:
-            images, targets = to_tensors(data, index, device)
+            images, targets = to_tensors(data, distributed.local_slice(index, rank, world), device)
             with torch.autocast(device.type, enabled=use_amp):
-                outputs = model(images, targets.class_mask)
+                outputs = net(images, targets.class_mask)
                 terms = scale_unlabeled(criterion(outputs, targets), args.w_unlabeled)
             check_finite(terms)
             total = weighted_total(terms, args.weights)
@@ -182,7 +206,8 @@ def train(
             sums["loss_total"] = sums.get("loss_total", 0.0) + float(total.detach())
             bar.set_postfix({k.replace("loss_", ""): f"{v:.3f}" for k, v in terms.items()})
         log = {"epoch": epoch + 1, "lr": lr_at(args, epoch)}
-        log |= {k: v / max(len(batches), 1) for k, v in sums.items()}
+        means = {k: v / max(len(batches), 1) for k, v in sums.items()}
+        log |= distributed.mean_over_ranks(means) if world > 1 else means
         logs.append(log)
         if on_epoch_end is not None:
             on_epoch_end(epoch, log)
@@ -253,10 +278,20 @@ def mc_predict(
     batch_size: int,
     device: str = "cpu",
     progress: bool = True,
+    seed: int | None = None,
+    batch_index: Sequence[int] | None = None,
 ) -> MCPredictions:
     """MC-dropout inference (paper sec. 4.1): backbone, transformer and lifter run **once**
     per image in eval mode; the segmentation branch runs ``n_dropout`` times with dropout on,
     all passes sharing one batched tensor (:meth:`PPHNet.segment_mc`).
+
+    Batches are ``images[j * batch_size : (j + 1) * batch_size]``. Seeding: with ``seed``
+    None the dropout masks come from torch's global generator as it stands; with a ``seed``
+    the generator is re-seeded before batch ``j`` from :func:`mc_batch_seed` ``(seed,
+    batch_index[j])`` (default ``batch_index[j] = j``), so a batch's masks depend on the seed
+    and its global number only. A shard that runs global batches ``g0, g1, ...`` (whole, see
+    :func:`pipeline.distributed.shard_positions`) passes their images and ``batch_index=[g0,
+    g1, ...]`` and gets exactly the rows a single process computes for them.
 
     Resolution: T_S predicts at stride 4 and its full-resolution logits are a bilinear x4
     interpolation of those, so the per-pixel Welch test runs on the native stride-4 logits of
@@ -268,13 +303,25 @@ def mc_predict(
     from pipeline.pseudo.mc import mc_certainty
 
     dev = torch.device(device)
+    if len(images) == 0:  # e.g. a shard without batches
+        k, size = class_mask.shape[1], images.shape[1]
+        empty = np.zeros((0, size, size), np.float32)
+        return MCPredictions(np.zeros((0, k, 2), np.float32), np.zeros((0, k, 3), np.float32),
+                             empty.astype(np.uint8), empty.astype(bool), empty, empty)
     model.eval()
     model.set_mc_dropout(True)
     chunks: dict[str, list] = {k: [] for k in MCPredictions._fields}
     size = images.shape[1]
+    starts = range(0, len(images), batch_size)
+    if batch_index is not None and len(batch_index) != len(starts):
+        raise ValueError(f"mc_predict: batch_index has {len(batch_index)} entries for "
+                         f"{len(starts)} batches")
     try:
-        for start in tqdm(range(0, len(images), batch_size), desc="mc-dropout",
-                          disable=not progress, leave=False):
+        for j, start in enumerate(tqdm(starts, desc="mc-dropout", disable=not progress,
+                                       leave=False)):
+            if seed is not None:
+                torch.manual_seed(mc_batch_seed(seed, j if batch_index is None
+                                                else int(batch_index[j])))
             sl = slice(start, start + batch_size)
             x = torch.from_numpy(images[sl]).to(dev).permute(0, 3, 1, 2).float() / 255.0
             feats = model.forward_features(x)
@@ -301,3 +348,9 @@ def mc_predict(
     finally:
         model.set_mc_dropout(False)
     return MCPredictions(*(np.concatenate(chunks[k]) for k in MCPredictions._fields))
+
+
+def mc_batch_seed(seed: int, batch: int) -> int:
+    """The torch seed of MC batch number ``batch`` (a 63-bit mix of ``(seed, batch)``)."""
+    state = np.random.SeedSequence([int(seed), int(batch), 0x4D43]).generate_state(2, np.uint64)
+    return int(state[0] >> np.uint64(1))

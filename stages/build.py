@@ -71,6 +71,7 @@ def build_train_args(cfg: Config, recursion: str = "r0") -> TrainArgs:
         seed=t.seed,
         device=resolve_device(t.device),
         amp=t.amp,
+        sync_batchnorm=t.sync_batchnorm,
     )
 
 

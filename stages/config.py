@@ -119,7 +119,8 @@ class TrainSection:
     seed: int = 0
     num_threads: int = 2
     device: Literal["auto", "cpu", "cuda"] = "cpu"
-    amp: bool = False
+    amp: bool = False  # mixed precision (CUDA only; ignored on CPU)
+    sync_batchnorm: bool = False  # torchrun on CUDA: BatchNorm statistics over the global batch
     augment_flip: bool = False
     full_labels_no_segmentation: bool = True  # the 100 %-label model has no T_S (paper)
     fresh_start_each_recursion: bool = False
@@ -175,6 +176,9 @@ class Config:
     evaluate: EvaluateSection = field(default_factory=EvaluateSection)
     report: ReportSection = field(default_factory=ReportSection)
     recursions: dict[str, RecursionSection] = field(default_factory=dict)
+    # How dvc.yaml starts the stages that can run distributed (train, infer, filter, search):
+    # ``python`` (one process) or e.g. ``torchrun --nproc_per_node 8`` (docs/scaling.md).
+    launcher: str = "python"
 
     def recursion_names(self) -> list[str]:
         """``r0`` then the configured recursions in chain order (each one's ``prev`` first)."""

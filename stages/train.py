@@ -5,11 +5,17 @@ trains on labeled samples plus the unlabeled ones with recursion K's pseudo-labe
 (``--labels``) and 2D pseudo-targets (``--targets``). Every epoch writes a resume checkpoint
 under ``.pph-resume/`` (outside DVC's outputs, keyed by config and input digests), so a killed
 run continues where it stopped and ends with the same weights as an uninterrupted one.
+
+Under ``torchrun --nproc_per_node N -m stages.cli train ...`` (one or several nodes) the same
+command trains data-parallel (:mod:`pipeline.distributed`): every rank reads the inputs, rank 0
+alone writes the resume checkpoint, the curve and the model, and barriers keep the other ranks
+from running ahead of those writes or exiting before the model exists.
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import io
 import json
@@ -20,6 +26,7 @@ import numpy as np
 import torch
 import typer
 
+from pipeline import distributed
 from pipeline.atomic import write_text
 from pipeline.checkpoint import load_checkpoint, save_checkpoint
 from pipeline.data.prepared import load_prepared
@@ -73,6 +80,16 @@ def command(
     progress: Annotated[bool, typer.Option(help="progress bars")] = True,
 ) -> None:
     """Train one recursion's model and write its checkpoint and training curve."""
+    env = distributed.from_env()
+    try:
+        _train(env, recursion, params, set_, data, init, labels, targets, out, curve, progress)
+    finally:
+        distributed.shutdown()
+
+
+def _train(env: distributed.DistEnv, recursion: str, params: Path, set_: list[str] | None,
+           data: Path, init: Path | None, labels: Path | None, targets: Path | None, out: Path,
+           curve: Path, progress: bool) -> None:
     cfg = config_from(params, set_)
     set_threads(cfg)
     hulls = hulls_for(cfg.data)
@@ -101,6 +118,17 @@ def command(
         inputs += [labels, targets]
     model_args = build_model_args(cfg, hulls)
     train_args = build_train_args(cfg, recursion)
+    if env.distributed:
+        train_args = dataclasses.replace(
+            train_args, device=distributed.device_for(train_args.device, env)
+        )
+        if train_args.batch_size % env.world_size:
+            raise DataError(
+                f"train.batch_size {train_args.batch_size} is the global batch; it must be a "
+                f"multiple of WORLD_SIZE={env.world_size}"
+            )
+        distributed.init(env, train_args.device)
+    main = env.is_main
     torch.manual_seed(cfg.train.seed)
     model = build_model(model_args)
     if init is not None and not cfg.train.fresh_start_each_recursion:
@@ -113,7 +141,9 @@ def command(
     config = as_dict(cfg)
     fingerprint = hashlib.sha256(
         json.dumps(
-            {"config": config, "recursion": recursion, "inputs": _digest(inputs)}, sort_keys=True
+            {"config": config, "recursion": recursion, "inputs": _digest(inputs),
+             "world_size": env.world_size},
+            sort_keys=True,
         ).encode()
     ).hexdigest()
     resume_path = RESUME_DIR / f"{recursion}.pt"
@@ -127,28 +157,34 @@ def command(
             model.load_state_dict(state["model"])
             optimizer.load_state_dict(state["optimizer"])
             start, logs = int(state["epoch"]), list(state["logs"])
-            typer.echo(f"resuming {recursion} after epoch {start}")
+            if main:
+                typer.echo(f"resuming {recursion} after epoch {start}")
+    distributed.barrier()  # every rank has read the resume state before rank 0 rewrites it
 
     def on_epoch_end(epoch: int, log: dict) -> None:
         logs.append(log)
-        save_checkpoint(
-            resume_path,
-            {
-                "fingerprint": fingerprint,
-                "model_args": as_dict(model_args),
-                "epoch": epoch + 1,
-                "logs": logs,
-                "model": model.state_dict(),
-                "optimizer": optimizer.state_dict(),
-            },
-        )
-        write_curve(curve, logs)
+        if main:
+            save_checkpoint(
+                resume_path,
+                {
+                    "fingerprint": fingerprint,
+                    "model_args": as_dict(model_args),
+                    "epoch": epoch + 1,
+                    "logs": logs,
+                    "model": model.state_dict(),
+                    "optimizer": optimizer.state_dict(),
+                },
+            )
+            write_curve(curve, logs)
+        distributed.barrier()
 
     n_lab = int(trainset.is_labeled.sum())
-    typer.echo(
-        f"train {recursion}: {n_lab} labeled + {len(trainset) - n_lab} unlabeled samples, "
-        f"{train_args.epochs} epochs on {train_args.device}"
-    )
+    if main:
+        ranks = f" x {env.world_size} ranks" if env.distributed else ""
+        typer.echo(
+            f"train {recursion}: {n_lab} labeled + {len(trainset) - n_lab} unlabeled samples, "
+            f"{train_args.epochs} epochs on {train_args.device}{ranks}"
+        )
     train(
         model,
         trainset,
@@ -158,17 +194,20 @@ def command(
         on_epoch_end=on_epoch_end,
         progress=progress,
     )
-    write_curve(curve, logs)
-    save_checkpoint(
-        out,
-        {
-            "model_args": as_dict(model_args),
-            "config": config,
-            "recursion": recursion,
-            "epochs": train_args.epochs,
-            "model": {k: v.cpu() for k, v in model.state_dict().items()},
-        },
-    )
-    resume_path.unlink(missing_ok=True)
-    last = logs[-1] if logs else {}
-    typer.echo(f"wrote {out} (final loss_total {last.get('loss_total', float('nan')):.4f})")
+    if main:
+        write_curve(curve, logs)
+        save_checkpoint(
+            out,
+            {
+                "model_args": as_dict(model_args),
+                "config": config,
+                "recursion": recursion,
+                "epochs": train_args.epochs,
+                "model": {k: v.cpu() for k, v in model.state_dict().items()},
+            },
+        )
+        resume_path.unlink(missing_ok=True)
+    distributed.barrier()  # no rank exits before the model is written
+    if main:
+        last = logs[-1] if logs else {}
+        typer.echo(f"wrote {out} (final loss_total {last.get('loss_total', float('nan')):.4f})")
