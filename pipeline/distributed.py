@@ -42,9 +42,11 @@ byte-identical to a single-process one (:func:`pipeline.data.pseudo_io.merge_sha
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
+from collections.abc import Iterator
 from datetime import timedelta
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -277,3 +279,19 @@ def run_key(stage: str, config: dict, inputs: list[Path], **facts: Any) -> str:
             h.update(f.name.encode())
             h.update(f.read_bytes())
     return h.hexdigest()[:32]
+
+
+@contextlib.contextmanager
+def sharded_stage(
+    shard_index: int | None, shard_count: int | None, merge: bool
+) -> Iterator[tuple[Shard, DistEnv]]:
+    """Set-up and tear-down shared by the sharded stages (infer, filter, search): the shard of
+    this process (from the options or torchrun's env) and, under torchrun, a gloo group used
+    only for the barriers around the merge."""
+    env = from_env()
+    shard = resolve_shard(shard_index, shard_count, merge, env)
+    init(env, "cpu")
+    try:
+        yield shard, env
+    finally:
+        shutdown()

@@ -78,13 +78,8 @@ def command(
     merge: MergeOpt = False,
 ) -> None:
     """Write the pseudo-label L_E per unlabeled sample and a small metrics file."""
-    env = distributed.from_env()
-    shard = distributed.resolve_shard(shard_index, shard_count, merge, env)
-    distributed.init(env, "cpu")  # torchrun: a gloo group, only for the barriers of the merge
-    try:
+    with distributed.sharded_stage(shard_index, shard_count, merge) as (shard, env):
         _filter(shard, env, recursion, params, set_, mc, data, out, metrics_out)
-    finally:
-        distributed.shutdown()
 
 
 def _filter(shard: distributed.Shard, env: distributed.DistEnv, recursion: str, params: Path,

@@ -58,13 +58,8 @@ def command(
     merge: MergeOpt = False,
 ) -> None:
     """Run T_B, T_R, T_X once and T_S N_D times per unlabeled image; Welch certainty."""
-    env = distributed.from_env()
-    shard = distributed.resolve_shard(shard_index, shard_count, merge, env)
-    distributed.init(env, "cpu")  # torchrun: a gloo group, only for the barriers of the merge
-    try:
+    with distributed.sharded_stage(shard_index, shard_count, merge) as (shard, env):
         _infer(shard, env, recursion, params, set_, model, data, out, progress)
-    finally:
-        distributed.shutdown()
 
 
 def _infer(shard: distributed.Shard, env: distributed.DistEnv, recursion: str, params: Path,

@@ -80,13 +80,8 @@ def command(
     merge: MergeOpt = False,
 ) -> None:
     """Write per sample and keypoint the target, chosen plane and candidate, IoU, moved."""
-    env = distributed.from_env()
-    shard = distributed.resolve_shard(shard_index, shard_count, merge, env)
-    distributed.init(env, "cpu")  # torchrun: a gloo group, only for the barriers of the merge
-    try:
+    with distributed.sharded_stage(shard_index, shard_count, merge) as (shard, env):
         _search(shard, env, recursion, params, set_, mc, labels, data, out, metrics_out)
-    finally:
-        distributed.shutdown()
 
 
 def _search(shard: distributed.Shard, env: distributed.DistEnv, recursion: str, params: Path,
