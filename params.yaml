@@ -92,7 +92,8 @@ filter:
 search:
   enabled: true              # false: plain self-training (target = own prediction)
   n_candidates: 32           # n_Q
-  sigma: 0.01                # Gaussian noise std, normalised image coordinates
+  sigma: 0.015               # Gaussian noise std, normalised image coordinates (0.96 px)
+  n_rounds: 20               # 1: the paper's single step; more iterate from the last targets
   seed: 0
 
 evaluate:

@@ -34,6 +34,24 @@ def label_quality(pseudo: np.ndarray, gt: np.ndarray | None, categories: list[st
     return out
 
 
+def direction_accuracy(
+    direction: np.ndarray,
+    keypoints_3d: list[np.ndarray],
+    gt_3d: list[np.ndarray],
+    categories: list[str],
+) -> dict:
+    """Share of samples whose chosen depth direction (visibility reasoning, ``+1``/``-1``)
+    orders the keypoints' depths like the ground truth: the centred depths of
+    ``direction * z_pred`` and ``z_gt`` have a positive inner product. Degenerate samples
+    (zero inner product) count as wrong."""
+    ok = np.zeros(len(direction))
+    for i, (d, p, g) in enumerate(zip(direction, keypoints_3d, gt_3d, strict=True)):
+        zp = d * (p[:, 2] - p[:, 2].mean())
+        zg = g[:, 2] - g[:, 2].mean()
+        ok[i] = float(np.dot(zp, zg) > 0)
+    return _agg(ok, categories)
+
+
 def target_quality(
     predictions: list[np.ndarray],
     targets: list[np.ndarray],

@@ -132,10 +132,20 @@ def search_targets(
     seed: int,
     enabled: bool = True,
     where: str = "mc",
+    n_rounds: int = 1,
 ) -> SearchOutput:
     """2D pseudo-targets by the exploration-exploitation search (paper sec. 4.2, eqs. 6-8);
     ``sigma`` in normalised coordinates. ``enabled=False`` gives plain self-training (the
-    target is the prediction itself)."""
+    target is the prediction itself).
+
+    ``n_rounds`` > 1 repeats the search, each round exploring around the previous round's
+    targets (depths stay the prediction's); one round is the paper's single step. The paper
+    runs the search online at every training step, so its targets move a little at each of
+    many steps; an offline, cacheable search stage gets that accumulation by iterating
+    (measured in reports/benchmark.md). The returned plane, candidate and IoU are the last
+    round's; ``moved`` compares the final target with the prediction."""
+    if int(n_rounds) < 1:
+        raise ValueError(f"search_targets: n_rounds must be >= 1, got {n_rounds}")
     _check_finite("keypoints_2d", keypoints_2d, sample_ids, where)
     _check_finite("keypoints_3d", keypoints_3d, sample_ids, where)
     n, _h, w = pseudo_labels.shape
@@ -150,21 +160,27 @@ def search_targets(
             kp3 = np.stack([keypoints_3d[i] for i in rows]).astype(np.float64)
             depths = direction[rows, None].astype(np.float64) * kp3[..., 2]
             k = kp2.shape[1]
-            noise = np.zeros((len(rows), n_candidates, k, 2))  # (B, n_Q, K, 2) pixels
+            # (rounds, B, n_Q, K, 2) pixels; round t is the t-th draw of each sample's stream
+            noise = np.zeros((n_rounds, len(rows), n_candidates, k, 2))
             for j, i in enumerate(rows):
-                noise[j] = draw_noise(category_rng(seed, "search", sample_ids[i]), 1,
-                                      n_candidates, k, sigma * w)[0]
-            r = search_pseudo_targets(
-                kp2,
-                depths,
-                pseudo_labels[rows],
-                hulls[cat].local_planes(),
-                hulls.class_offset(cat),
-                n_candidates=n_candidates,
-                sigma_px=sigma * w,
-                noise=noise,
-            )
-            parts = (r.targets, r.chosen_plane, r.chosen_candidate, r.iou, r.moved)
+                rng = category_rng(seed, "search", sample_ids[i])
+                for t in range(n_rounds):
+                    noise[t, j] = draw_noise(rng, 1, n_candidates, k, sigma * w)[0]
+            current = kp2
+            for t in range(n_rounds):
+                r = search_pseudo_targets(
+                    current,
+                    depths,
+                    pseudo_labels[rows],
+                    hulls[cat].local_planes(),
+                    hulls.class_offset(cat),
+                    n_candidates=n_candidates,
+                    sigma_px=sigma * w,
+                    noise=noise[t],
+                )
+                current = r.targets.astype(np.float64)
+            moved = (r.targets != kp2.astype(np.float32)).any(-1)
+            parts = (r.targets, r.chosen_plane, r.chosen_candidate, r.iou, moved)
         else:
             k = kp2.shape[1]
             parts = (

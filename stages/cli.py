@@ -12,7 +12,7 @@ import sys
 import typer
 
 COMMANDS = ("hulls", "prepare", "show", "train", "evaluate", "infer", "filter", "search",
-            "report", "labels")
+            "report", "labels", "benchmark")
 
 app = typer.Typer(
     help="Piecewise Planar Hulls: semi-supervised 3D shape and pose, as a DVC pipeline.",

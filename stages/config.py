@@ -147,6 +147,7 @@ class SearchSection:
     enabled: bool = True
     n_candidates: int = 32
     sigma: float = 0.01  # normalised image coordinates
+    n_rounds: int = 1  # 1: the paper's single step; > 1 iterates from the previous targets
     seed: int = 0
 
 

@@ -29,12 +29,13 @@ from pipeline.data.pseudo_io import (
     write_part,
     write_shard,
 )
-from pipeline.pseudo_metrics import label_quality
+from pipeline.hulls import HullSet
+from pipeline.pseudo_metrics import direction_accuracy, label_quality
 from pipeline.pseudolabel import filter_pseudo_labels
 from stages.common import ParamsOpt, RecursionOpt, SetOpt, config_from, user_errors
 from stages.config import as_dict
 from stages.prepare import hulls_for
-from stages.pseudo_common import read_mc
+from stages.pseudo_common import MCRows, read_mc
 
 ShardIndexOpt = Annotated[
     int | None, typer.Option(help="run shard I of --shard-count N (separate processes)")
@@ -44,12 +45,16 @@ MergeOpt = Annotated[bool, typer.Option(help="merge the N staged shards into --o
 
 
 def write_metrics(path: Path, recursion: str, pseudo_labels: np.ndarray, direction: np.ndarray,
-                  certain: np.ndarray, unl: PreparedData) -> None:
+                  rows: MCRows, unl: PreparedData, hulls: HullSet) -> None:
     """``reports/<rK>/filter.json`` from the pseudo-labels ``(N, H, W)`` and directions
-    ``(N,)`` of every unlabeled sample (in ``unl``'s order) and the MC certainty ``(N, H, W)``."""
+    ``(N,)`` of every unlabeled sample (in ``unl``'s order) and its MC rows (certainty
+    ``(N, H, W)``, predicted 3D keypoints)."""
     quality = label_quality(pseudo_labels, unl.segmentation, unl.categories)
-    quality["mc_certain_fraction"] = round(float(certain.mean()), 6)
+    quality["mc_certain_fraction"] = round(float(rows.certain.mean()), 6)
     quality["reversed_fraction"] = round(float((direction < 0).mean()), 6)
+    gt3 = [unl.keypoints_3d[i, hulls.keypoint_slice(c)] for i, c in enumerate(unl.categories)]
+    quality["direction_accuracy"] = direction_accuracy(direction, rows.keypoints_3d, gt3,
+                                                       unl.categories)
     write_text(path, json.dumps(quality, indent=2, sort_keys=True) + "\n")
     cf, ca = quality["certain_fraction"]["mean"], quality.get("certain_accuracy", {}).get("mean")
     typer.echo(
@@ -121,8 +126,8 @@ def _filter(shard: distributed.Shard, env: distributed.DistEnv, recursion: str, 
         if shard.single:
             with atomic_dir(out) as tmp:
                 write_part(tmp, "filtered", cols, extra)
-            write_metrics(metrics_out, recursion, res.pseudo_labels, res.direction, rows.certain,
-                          unl)
+            write_metrics(metrics_out, recursion, res.pseudo_labels, res.direction, rows, unl,
+                          hulls)
             return
         write_shard(out, "filtered", cols, extra, shard.index, shard.count, key)
         typer.echo(f"{recursion}: pseudo-labels for {len(mine)} samples "
@@ -137,6 +142,6 @@ def _filter(shard: distributed.Shard, env: distributed.DistEnv, recursion: str, 
         pseudo = decode_maps([table.column("pseudo_label_png")[int(i)].as_py() for i in idx],
                              unl, "pseudo_label_png", out)
         direction = np.asarray([table.column("direction")[int(i)].as_py() for i in idx], np.int8)
-        write_metrics(metrics_out, recursion, pseudo, direction, read_mc(mc, unl, hulls).certain,
-                      unl)
+        write_metrics(metrics_out, recursion, pseudo, direction, read_mc(mc, unl, hulls), unl,
+                      hulls)
     distributed.barrier()  # no rank exits before the artifact is merged

@@ -116,6 +116,7 @@ def _search(shard: distributed.Shard, env: distributed.DistEnv, recursion: str, 
             s.seed,
             enabled=s.enabled,
             where=str(mc),
+            n_rounds=s.n_rounds,
         )
         cols = {
             "sample_id": mine.sample_ids,

@@ -1,0 +1,125 @@
+"""The benchmark report (pipeline.benchmark): gap closure, goals, tables and figures from
+hand-made experiment results, and the direction-accuracy metric against a loop reference."""
+
+import json
+
+import numpy as np
+import pytest
+
+from pipeline.benchmark import (
+    RunSpec,
+    gap_closed,
+    plot_test_curves,
+    plot_unlabeled_curves,
+    render_markdown,
+    summarise,
+)
+from pipeline.pseudo_metrics import direction_accuracy
+
+CATS = ("car", "chair")
+
+
+def _metric(v):
+    return {"mean": v, "per_category": {c: v for c in CATS}}
+
+
+def _metrics(mpjpe, l2, miou=0.5):
+    split = {"mpjpe": _metric(mpjpe), "stress": _metric(mpjpe / 2), "l2_all": _metric(l2),
+             "l2_vis": _metric(l2 - 0.5), "miou": _metric(miou), "n_samples": 10}
+    return {"test": split, "unlabeled": json.loads(json.dumps(split))}
+
+
+def _run(mpjpes, l2s, acc=(0.9, 0.92, 0.95)):
+    run = {}
+    for i, (m, l) in enumerate(zip(mpjpes, l2s, strict=True)):
+        run[f"r{i}"] = {"metrics": _metrics(m, l, 0.4 + 0.01 * i)}
+        if i:
+            run[f"r{i}"]["filter"] = {"certain_accuracy": _metric(acc[i - 1]),
+                                      "certain_fraction": _metric(0.8),
+                                      "direction_accuracy": _metric(0.7)}
+            run[f"r{i}"]["search"] = {"moved_fraction": _metric(0.5),
+                                      "error_before_px": _metric(l + 0.2),
+                                      "error_after_px": _metric(l - 0.1 * i)}
+    return run
+
+
+SPECS = [
+    RunSpec("f10", "fraction", "full", 0.1),
+    RunSpec("f100", "fraction", "100 %", 1.0),
+    RunSpec("nos", "ablation", "no search", 0.1),
+    RunSpec("seed1", "seed", "seed 1", 0.1, seed=1),
+    RunSpec("f05", "fraction", "full", 0.05),
+]
+
+
+def test_gap_closed():
+    assert gap_closed(16.0, 14.0, 12.0) == pytest.approx(0.5)
+    assert gap_closed(16.0, 17.0, 12.0) == pytest.approx(-0.25)
+    assert gap_closed(None, 14.0, 12.0) is None
+    assert gap_closed(12.0, 12.0, 12.0) is None
+
+
+def test_summary_goals_and_report():
+    runs = {
+        "f10": _run([16.0, 15.0, 14.0, 13.5], [12.0, 11.5, 11.0, 10.5]),
+        "f100": {"r0": {"metrics": _metrics(12.0, 8.0)}},
+        "nos": _run([16.0, 16.0, 16.2, 16.4], [12.0, 12.1, 12.2, 12.3]),
+        "seed1": _run([16.4, 15.2, 14.4, 13.9], [12.2, 11.6, 11.1, 10.8]),
+    }
+    s = summarise(SPECS, runs, 0.1, "nos", "f10")
+    assert s["missing"] == ["f05"]
+    goals = {g["goal"].split(" ")[0] + str(i): g for i, g in enumerate(s["goals"])}
+    gap_mpjpe, gap_l2 = s["goals"][0], s["goals"][1]
+    assert gap_mpjpe["measured"] == pytest.approx((16 - 13.5) / (16 - 12))
+    assert gap_mpjpe["met"] is True
+    assert gap_l2["measured"] == pytest.approx((12 - 10.5) / (12 - 8))
+    assert gap_l2["met"] is False
+    # finals 13.5 and 13.9: sample std 0.2828; worst step -0.5 <= 2 * std
+    assert s["spread"]["mpjpe"]["final_std"] == pytest.approx(np.std([13.5, 13.9], ddof=1))
+    assert s["goals"][2]["met"] is True
+    rel = s["goals"][4]
+    assert rel["measured"] == pytest.approx((16.4 - 13.5) / 16.4) and rel["met"] is True
+    assert s["goals"][5]["met"] is True  # accuracy, mIoU rise; target error falls
+    assert len(goals) == 6
+    row = next(r for r in s["table"] if r["name"] == "f10")
+    assert (row["mpjpe_r0"], row["mpjpe_final"], row["recursions"]) == (16.0, 13.5, 3)
+    md = render_markdown(s, {"title": "T", "intro": "i", "sections": [("Departures", "d")]})
+    assert "| 10% | 3 | 16.00 | 13.50 | 8.00 | 6.75 |" in md
+    assert "| no search | 16.40 |" in md
+    assert "## Departures" in md and "Planned but without results: f05." in md
+    for png in (plot_test_curves(s, SPECS), plot_unlabeled_curves(s, SPECS)):
+        assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    json.dumps(s)  # JSON-able
+
+
+def test_regression_is_flagged():
+    runs = {"f10": _run([16.0, 15.0, 16.5, 16.0], [12.0, 11.0, 11.5, 11.2],
+                        acc=(0.95, 0.93, 0.9)),
+            "f100": {"r0": {"metrics": _metrics(12.0, 8.0)}},
+            "seed1": _run([16.1, 15.1, 16.4, 16.1], [12.0, 11.1, 11.4, 11.3])}
+    s = summarise(SPECS, runs, 0.1, "nos", "f10")
+    assert s["goals"][2]["measured"] == pytest.approx(1.5) and s["goals"][2]["met"] is False
+    assert s["goals"][4]["met"] is None  # no self-training run
+    assert s["goals"][5]["measured"]["certain-pixel accuracy rises"] is False
+
+
+def _slow_direction_accuracy(direction, pred, gt):
+    out = []
+    for d, p, g in zip(direction, pred, gt, strict=True):
+        s = 0.0
+        for i in range(len(p)):
+            s += d * (p[i, 2] - np.mean(p[:, 2])) * (g[i, 2] - np.mean(g[:, 2]))
+        out.append(1.0 if s > 0 else 0.0)
+    return out
+
+
+def test_direction_accuracy_matches_loop():
+    rng = np.random.default_rng(0)
+    gt = [rng.normal(size=(6, 3)) for _ in range(20)]
+    pred = [g * rng.choice([-1, 1], size=(1, 3)) + rng.normal(0, 0.3, (6, 3)) for g in gt]
+    direction = rng.choice([-1, 1], size=20).astype(np.int8)
+    cats = ["car"] * 10 + ["chair"] * 10
+    got = direction_accuracy(direction, pred, gt, cats)
+    ref = _slow_direction_accuracy(direction, pred, gt)
+    assert got["per_category"]["car"] == pytest.approx(np.mean(ref[:10]))
+    assert got["mean"] == pytest.approx((np.mean(ref[:10]) + np.mean(ref[10:])) / 2)
