@@ -60,7 +60,8 @@ train:
   steps_per_epoch: 20        # 0: one pass over the samples used
   batch_size: 32
   unlabeled_fraction: 0.5
-  lr: 0.001
+  lr: 0.001                  # recursion 0
+  recursion_lr: 0.0001       # recursions r > 0 fine-tune the previous model (fresh Adam state)
   weight_decay: 0.0001
   lr_decay_epochs: []
   w_2d: 1.0

@@ -9,6 +9,8 @@ train:
   recursion_epochs: 5
   steps_per_epoch: 20
   batch_size: 32
+  lr: 0.001
+  recursion_lr: 0.0001
 infer:
   n_dropout: 50
 search:

@@ -28,6 +28,8 @@ import typer
 from pipeline.atomic import write_bytes, write_text
 from pipeline.benchmark import (
     RunSpec,
+    diagnostics_markdown,
+    plane_choice_stats,
     plot_test_curves,
     plot_unlabeled_curves,
     render_markdown,
@@ -75,6 +77,8 @@ def plan() -> list[RunSpec]:
         RunSpec("bench-no-coordconv", "ablation", "no CoordConv", f,
                 overrides=("model.coordconv=false",)),
         RunSpec("bench-seed2", "seed", "full method, seed 2", f, seed=2, overrides=_seeded(2)),
+        RunSpec("bench-rlr1e-3", "ablation", "recursions fine-tune at lr 1e-3 (as r0)", f,
+                overrides=("train.recursion_lr=0.001",)),
     ]
 
 
@@ -176,6 +180,33 @@ def read_run(ref: str) -> dict[str, dict]:
     return run
 
 
+def search_diagnostics(ref: str, hulls_name: str = "synthetic") -> dict[str, dict]:
+    """:func:`plane_choice_stats` of each recursion's ``targets`` artifact of an experiment,
+    read from the DVC cache at that experiment's revision."""
+    import io
+
+    import dvc.api
+    import pyarrow.parquet as pq
+
+    from pipeline.hulls import load_hulls
+
+    hulls = load_hulls(hulls_name)
+    n_planes = {c: hulls[c].num_planes for c in hulls.category_names}
+    out = {}
+    for r in RECURSIONS[1:]:
+        path = f"data/{r}/targets/part-00000.parquet"
+        try:
+            with dvc.api.open(path, rev=ref, mode="rb") as fh:
+                table = pq.read_table(io.BytesIO(fh.read()))
+        except Exception as exc:  # a missing artifact only drops this table
+            typer.echo(f"warning: {ref}:{path}: not readable ({type(exc).__name__})", err=True)
+            continue
+        out[r] = plane_choice_stats(table.column("category").to_pylist(),
+                                    table.column("chosen_plane").to_pylist(),
+                                    table.column("chosen_candidate").to_pylist(), n_planes)
+    return out
+
+
 def _departures() -> list[tuple[str, str]]:
     path = Path("reports/benchmark_notes.md")
     if not path.is_file():
@@ -211,6 +242,8 @@ def report_command(
     summary = summarise(specs, runs, ABLATION_FRACTION, SELF_TRAINING, REFERENCE)
     timings = json.loads(TIMINGS.read_text()) if TIMINGS.is_file() else {}
     summary["timings_s"] = {k: timings[k] for k in runs if k in timings}
+    diag = search_diagnostics(refs[REFERENCE]) if REFERENCE in refs else {}
+    summary["search_diagnostics"] = {REFERENCE: diag}
     summary["refs"] = {k: refs[k] for k in runs}
     total = sum(summary["timings_s"].values())
     timing_lines = "\n".join(
@@ -227,6 +260,10 @@ def report_command(
         "sections": [("Time", (f"Measured wall time of `pph benchmark run` per experiment "
                                f"(2 CPU cores), {total / 60:.0f} min in all:\n" + timing_lines)
                       if timing_lines else "No timings recorded."),
+                     (f"Search choices ({REFERENCE})",
+                      "Which plane eq. 6 picks per keypoint, and whether an exploratory "
+                      "candidate still won that plane in the last round:\n\n"
+                      + diagnostics_markdown(diag)),
                      *_departures()],
     }
     figures.mkdir(parents=True, exist_ok=True)

@@ -63,7 +63,7 @@ def build_train_args(cfg: Config, recursion: str = "r0") -> TrainArgs:
         steps_per_epoch=t.steps_per_epoch,
         batch_size=t.batch_size,
         unlabeled_fraction=t.unlabeled_fraction,
-        lr=t.lr,
+        lr=t.lr if recursion == "r0" or t.fresh_start_each_recursion else t.recursion_lr,
         weight_decay=t.weight_decay,
         lr_decay_epochs=tuple(t.lr_decay_epochs),
         weights=LossWeights(w_2d=t.w_2d, w_seg=t.w_seg, w_reproj=t.w_reproj, w_canon=t.w_canon),

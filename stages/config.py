@@ -108,7 +108,8 @@ class TrainSection:
     steps_per_epoch: int = 0  # 0: one pass over the samples used
     batch_size: int = 32
     unlabeled_fraction: float = 0.5  # share of each batch drawn from the unlabeled pool (r > 0)
-    lr: float = 1e-3
+    lr: float = 1e-3  # recursion 0 (and a fresh start)
+    recursion_lr: float = 1e-4  # fine-tuning in recursions r > 0 (the paper leaves it open)
     weight_decay: float = 1e-4
     lr_decay_epochs: list[int] = field(default_factory=list)
     w_2d: float = 1.0

@@ -123,3 +123,34 @@ def test_direction_accuracy_matches_loop():
     ref = _slow_direction_accuracy(direction, pred, gt)
     assert got["per_category"]["car"] == pytest.approx(np.mean(ref[:10]))
     assert got["mean"] == pytest.approx((np.mean(ref[:10]) + np.mean(ref[10:])) / 2)
+
+
+def test_plan_commands_are_valid_experiments():
+    """Every planned experiment has a unique name and a `dvc exp run` line whose overrides
+    the config accepts (exp_command validates them against params.yaml)."""
+    from stages.benchmark import ABLATION_FRACTION, REFERENCE, SELF_TRAINING, exp_command, plan
+
+    specs = plan()
+    names = [s.name for s in specs]
+    assert len(names) == len(set(names)) and REFERENCE in names and SELF_TRAINING in names
+    fractions = sorted(s.labeled_fraction for s in specs if s.group == "fraction")
+    assert fractions == [0.05, 0.1, 0.5, 1.0]
+    assert all(s.labeled_fraction == ABLATION_FRACTION for s in specs if s.group != "fraction")
+    for s in specs:
+        argv = exp_command(s)
+        assert argv[:5] == ["dvc", "exp", "run", "-n", s.name]
+        assert f"data.labeled_fraction={s.labeled_fraction!r}" in argv
+        assert all(o in argv for o in s.overrides)
+
+
+def test_plane_choice_stats_matches_counting():
+    from pipeline.benchmark import plane_choice_stats
+
+    cats = ["car", "car", "chair"]
+    plane = [np.array([0, 1, -1, 1]), np.array([1, 1, 2, -1]), np.array([0, 0, 3])]
+    cand = [np.array([0, 3, -1, 0]), np.array([2, 0, 0, -1]), np.array([1, 0, 0])]
+    d = plane_choice_stats(cats, plane, cand, {"car": 3, "chair": 4})
+    assert d["no_plane"] == pytest.approx(2 / 11)
+    assert d["exploratory_win"] == pytest.approx(3 / 9)  # (3, 2, 1) among 9 with a plane
+    assert d["plane_share"]["car"] == [0.125, 0.5, 0.125]
+    assert d["plane_share"]["chair"] == [round(2 / 3, 4), 0.0, 0.0, round(1 / 3, 4)]
