@@ -1,7 +1,8 @@
 """2D pseudo-target quality of search variants on a recursion's real artifacts.
 
 Run as ``python -m benchmarks.search_quality [-r r1] [--gt-labels]`` after ``dvc repro`` (or
-``dvc exp apply NAME``): it reads ``data/<rK>/mc`` and ``data/<rK>/filtered`` of the workspace,
+``dvc exp apply NAME``): it reads ``data/<rK>/mc`` and ``data/<rK>/filtered`` of the workspace
+(or of ``--data-dir``),
 reruns :func:`pipeline.pseudolabel.search_targets` with several (rounds, candidates, sigma)
 settings on the unlabeled samples and prints the mean 2D error of the targets against the
 ground truth (all / visible keypoints, category means), beside the prediction's own error and
@@ -44,13 +45,14 @@ def _errors(points: list[np.ndarray], gt: list[np.ndarray], vis: list[np.ndarray
     return float(all_), float(vis_)
 
 
-def run(recursion: str = "r1", gt_labels: bool = False, quick: bool = False) -> dict:
+def run(recursion: str = "r1", gt_labels: bool = False, quick: bool = False,
+        data_dir: Path = ROOT / "data") -> dict:
     cfg = config_from(ROOT / "params.yaml", None)
     hulls = hulls_for(cfg.data)
-    prep = load_prepared(ROOT / "data/prepared/train.parquet", hulls)
+    prep = load_prepared(data_dir / "prepared/train.parquet", hulls)
     unl = prep.subset(~prep.is_labeled)
-    rows = read_mc(ROOT / f"data/{recursion}/mc", unl, hulls)
-    fdir = ROOT / f"data/{recursion}/filtered"
+    rows = read_mc(data_dir / recursion / "mc", unl, hulls)
+    fdir = data_dir / recursion / "filtered"
     ft, _ = read_artifact(fdir, "filtered")
     fi = align(ft, unl, fdir)
     if gt_labels:
@@ -63,9 +65,14 @@ def run(recursion: str = "r1", gt_labels: bool = False, quick: bool = False) -> 
     gt = [unl.keypoints_2d[i, s].astype(np.float64) for i, s in enumerate(sl)]
     vis = [unl.visibility[i, s] for i, s in enumerate(sl)]
     before = _errors(rows.keypoints_2d, gt, vis, unl.categories)
+    per_sample = np.array([np.linalg.norm(p - g, axis=1).mean()
+                           for p, g in zip(rows.keypoints_2d, gt, strict=True)])
+    pct = dict(zip(("p10", "p25", "p50", "p75", "p90"),
+                   np.percentile(per_sample, [10, 25, 50, 75, 90]).round(2).tolist(),
+                   strict=True))
     out = {"recursion": recursion, "labels": "ground truth" if gt_labels else "pseudo (L_E)",
            "n_samples": len(unl), "prediction_error_px": {"all": before[0], "vis": before[1]},
-           "settings": []}
+           "prediction_error_percentiles_px": pct, "settings": []}
     for rounds, n_q, sigma in QUICK if quick else SETTINGS:
         t0 = time.perf_counter()
         res = search_targets(hulls, unl.categories, rows.keypoints_2d, rows.keypoints_3d,
@@ -85,11 +92,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("-r", "--recursion", default="r1")
     parser.add_argument("--gt-labels", action="store_true")
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--data-dir", type=Path, default=ROOT / "data",
+                        help="directory holding prepared/ and <rK>/{mc,filtered}")
     a = parser.parse_args(argv)
-    r = run(a.recursion, a.gt_labels, a.quick)
+    r = run(a.recursion, a.gt_labels, a.quick, a.data_dir)
     p = r["prediction_error_px"]
     print(f"{r['recursion']}, {r['n_samples']} unlabeled samples, labels: {r['labels']}; "
-          f"prediction error {p['all']:.2f} px (visible {p['vis']:.2f})")
+          f"prediction error {p['all']:.2f} px (visible {p['vis']:.2f}); per-sample "
+          + ", ".join(f"{k} {v:.2f}" for k, v in r["prediction_error_percentiles_px"].items()))
     print(f"{'rounds':>6} {'n_Q':>4} {'sigma px':>8} {'target err':>10} {'visible':>8} {'s':>6}")
     for s in r["settings"]:
         e = s["target_error_px"]

@@ -76,6 +76,11 @@ def curves(run: dict[str, dict]) -> dict[str, Any]:
         ("target_error_after_px", "search", "error_after_px"),
     ):
         out["pseudo"][key] = [_mean(run[r].get(stage), field) for r in order]
+    # correctly labeled certain pixels as a share of all pixels (product of the two means)
+    out["pseudo"]["correct_certain_fraction"] = [
+        None if f is None or a is None else f * a
+        for f, a in zip(out["pseudo"]["certain_fraction"], out["pseudo"]["certain_accuracy"],
+                        strict=True)]
     return out
 
 
@@ -129,6 +134,7 @@ def summarise(specs: list[RunSpec], runs: dict[str, dict], ablation_fraction: fl
         for m in TEST_METRICS:
             row[f"{m}_r0"], row[f"{m}_final"] = _first(t[m]), _final(t[m])
         table.append(row)
+    table.sort(key=lambda r: r["labeled_fraction"])
 
     ablations = []
     for s in specs:
@@ -146,9 +152,11 @@ def summarise(specs: list[RunSpec], runs: dict[str, dict], ablation_fraction: fl
         r0s = [_first(found[n]["test"][m]) for n in seed_runs]
         steps = [b - a for n in seed_runs for a, b in itertools.pairwise(found[n]["test"][m])
                  if a is not None and b is not None]
+        gains = [b - a for a, b in zip(r0s, finals, strict=True)
+                 if a is not None and b is not None]
         spread[m] = {"final_std": _spread([v for v in finals if v is not None]),
                      "r0_std": _spread([v for v in r0s if v is not None]),
-                     "steps": steps}
+                     "gain_std": _spread(gains), "gains": gains, "steps": steps}
 
     goals = _goals(found, reference, self_training, full_vals, spread)
     return {"runs": found, "missing": missing, "table": table, "ablations": ablations,
@@ -175,8 +183,9 @@ def _goals(found: dict, reference: str, self_training: str, full_vals: dict,
             worst = max((b - a for a, b in itertools.pairwise(v)), default=None)
         met = None if worst is None or noise is None else worst <= 2 * noise
         goals.append({"goal": f"no recursion worse than the one before on {label} by more than "
-                              "noise (2 x seed std of the final recursion)",
-                      "measured": worst, "noise": noise, "met": met})
+                              "noise (2 x the seed std of the final recursion)",
+                      "measured": worst, "noise": None if noise is None else 2 * noise,
+                      "met": met})
     st = found.get(self_training)
     rel = None
     if ref and st:
@@ -188,7 +197,7 @@ def _goals(found: dict, reference: str, self_training: str, full_vals: dict,
         p, u = ref["pseudo"], ref["unlabeled"]
         checks = {
             "certain-pixel accuracy rises": _rises(p["certain_accuracy"][1:]),
-            "unlabeled mIoU rises": _rises(u["miou"][1:]),
+            "unlabeled mIoU rises": _rises(u["miou"]),
             "2D target error falls": _rises([None if v is None else -v
                                              for v in p["target_error_after_px"][1:]]),
         }
@@ -247,8 +256,11 @@ def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     lines.append(f"Runs at {s['ablation_fraction']:.0%} labels with different seeds: "
                  f"{', '.join(sp['runs']) or '–'}.")
     for m in ("mpjpe", "l2_all"):
-        lines.append(f"- {LABELS[m]}: std of recursion 0 {_f(sp[m]['r0_std'])}, of the final "
-                     f"recursion {_f(sp[m]['final_std'])}; recursion-to-recursion changes "
+        lines.append(f"- {LABELS[m]}: std over seeds of recursion 0 {_f(sp[m]['r0_std'])}, of "
+                     f"the final recursion {_f(sp[m]['final_std'])}, of the gain (final - r0) "
+                     f"{_f(sp[m]['gain_std'])}; gains "
+                     f"{', '.join(f'{x:+.2f}' for x in sp[m]['gains']) or '–'}; every "
+                     f"recursion-to-recursion change "
                      f"{', '.join(f'{x:+.2f}' for x in sp[m]['steps']) or '–'}")
     lines += ["", "## Goals", "", "| goal | measured | met |", "|---|---|---|"]
     for g in s["goals"]:
@@ -261,7 +273,7 @@ def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
         elif "self-training" in g["goal"]:
             txt = _f(meas, pct=True)
         else:
-            txt = f"worst step {_f(meas)} vs noise {_f(g.get('noise'))}"
+            txt = f"worst step {_f(meas)} vs 2 sigma = {_f(g.get('noise'))}"
         met = "–" if g["met"] is None else ("yes" if g["met"] else "**no**")
         lines.append(f"| {g['goal']} | {txt} | {met} |")
     lines += ["", "## Pseudo-labels on the unlabeled training samples", ""]
@@ -297,6 +309,7 @@ def _pseudo_tables(s: dict) -> list[str]:
             ("unlabeled", "miou", "mIoU", False),
             ("pseudo", "certain_fraction", "certain px", True),
             ("pseudo", "certain_accuracy", "certain-px acc.", True),
+            ("pseudo", "correct_certain_fraction", "correct certain px", True),
             ("pseudo", "direction_accuracy", "depth dir. acc.", True),
             ("pseudo", "moved_fraction", "kp moved", True),
             ("pseudo", "target_error_before_px", "target err before", False),
@@ -330,6 +343,7 @@ def plot_test_curves(summary: dict[str, Any], specs: list[RunSpec]) -> bytes:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     metrics = ("mpjpe", "stress", "l2_all", "l2_vis")
     fig, axes = plt.subplots(1, len(metrics), figsize=(4 * len(metrics), 3.4))
@@ -348,6 +362,7 @@ def plot_test_curves(summary: dict[str, Any], specs: list[RunSpec]) -> bytes:
                 ax.axhline(v, ls="--", color="k", lw=1, label="100 % (r0)")
         ax.set_title(LABELS[m])
         ax.set_xlabel("recursion")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.tight_layout()
@@ -364,6 +379,7 @@ def plot_unlabeled_curves(summary: dict[str, Any], specs: list[RunSpec]) -> byte
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     panels = [("unlabeled", "l2_all", "2D L2 (all), model"), ("unlabeled", "mpjpe", "MPJPE"),
               ("unlabeled", "miou", "mIoU"),
@@ -380,6 +396,7 @@ def plot_unlabeled_curves(summary: dict[str, Any], specs: list[RunSpec]) -> byte
             ax.plot(x, y, marker="o", label=f"{s.labeled_fraction:.0%}")
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("recursion")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.tight_layout()

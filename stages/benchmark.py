@@ -48,7 +48,7 @@ REFERENCE = "bench-f10"
 SELF_TRAINING = "bench-no-search"
 RECURSIONS = ("r0", "r1", "r2", "r3")
 STAGE_FILES = {"metrics": "metrics.json", "filter": "filter.json", "search": "search.json"}
-TIMINGS = Path("data/benchmark/timings.json")
+TIMINGS = Path("reports/benchmark/timings.json")
 
 
 def _seeded(seed: int) -> tuple[str, ...]:
@@ -129,7 +129,7 @@ def run_command(
     except UserError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
-    if _git("status", "--porcelain", "--", "params.yaml").stdout.strip():
+    if _git("diff", "HEAD", "--stat", "--", "params.yaml").stdout.strip():
         typer.echo("error: params.yaml: uncommitted changes; commit or restore it first "
                    "(experiments start from HEAD and run restores params.yaml after each)",
                    err=True)
@@ -143,7 +143,8 @@ def run_command(
         try:
             proc = subprocess.run(argv)
         finally:
-            _git("checkout", "--", "params.yaml", check=False)
+            # from HEAD, not the index: DVC stages the experiment's params.yaml
+            _git("checkout", "HEAD", "--", "params.yaml", check=False)
         if proc.returncode:
             typer.echo(f"error: experiment {spec.name} failed (exit {proc.returncode})", err=True)
             raise typer.Exit(proc.returncode)

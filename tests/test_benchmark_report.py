@@ -81,6 +81,8 @@ def test_summary_goals_and_report():
     assert rel["measured"] == pytest.approx((16.4 - 13.5) / 16.4) and rel["met"] is True
     assert s["goals"][5]["met"] is True  # accuracy, mIoU rise; target error falls
     assert len(goals) == 6
+    assert [r["labeled_fraction"] for r in s["table"]] == [0.1, 1.0]
+    assert s["spread"]["mpjpe"]["gains"] == pytest.approx([-2.5, -2.5])
     row = next(r for r in s["table"] if r["name"] == "f10")
     assert (row["mpjpe_r0"], row["mpjpe_final"], row["recursions"]) == (16.0, 13.5, 3)
     md = render_markdown(s, {"title": "T", "intro": "i", "sections": [("Departures", "d")]})
@@ -154,3 +156,29 @@ def test_plane_choice_stats_matches_counting():
     assert d["exploratory_win"] == pytest.approx(3 / 9)  # (3, 2, 1) among 9 with a plane
     assert d["plane_share"]["car"] == [0.125, 0.5, 0.125]
     assert d["plane_share"]["chair"] == [round(2 / 3, 4), 0.0, 0.0, round(1 / 3, 4)]
+
+
+def test_runs_are_read_from_experiment_refs(tmp_path, monkeypatch):
+    """`pph benchmark report` finds each experiment's metric files on its refs/exps ref
+    (newest per name) without touching the workspace."""
+    import subprocess
+
+    from stages.benchmark import experiment_refs, read_run
+
+    def git(*args):
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    git("init", "-q")
+    git("config", "user.email", "t@t")
+    git("config", "user.name", "t")
+    (tmp_path / "reports" / "r0").mkdir(parents=True)
+    (tmp_path / "reports" / "r0" / "metrics.json").write_text(json.dumps(_metrics(16.0, 12.0)))
+    git("add", "-A")
+    git("commit", "-qm", "exp")
+    git("update-ref", "refs/exps/ab/cdef/bench-f10", "HEAD")
+    monkeypatch.chdir(tmp_path)
+    refs = experiment_refs()
+    assert refs == {"bench-f10": "refs/exps/ab/cdef/bench-f10"}
+    run = read_run(refs["bench-f10"])
+    assert list(run) == ["r0"] and run["r0"]["metrics"]["test"]["mpjpe"]["mean"] == 16.0
+    assert "filter" not in run["r0"]
