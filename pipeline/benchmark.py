@@ -336,6 +336,25 @@ def _png(fig) -> bytes:
     return buf.getvalue()
 
 
+def _style_recursion_axis(ax) -> None:
+    from matplotlib.ticker import MaxNLocator
+
+    ax.set_xlabel("recursion")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.grid(alpha=0.3)
+
+
+def _finish(fig, axes) -> bytes:
+    """Legend on the first panel, tight layout, PNG bytes; the figure is closed."""
+    import matplotlib.pyplot as plt
+
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    data = _png(fig)
+    plt.close(fig)
+    return data
+
+
 def plot_test_curves(summary: dict[str, Any], specs: list[RunSpec]) -> bytes:
     """PNG, the paper's recursion figure: each test metric against recursion, one line per
     labeled fraction; the 100 % model as a dashed horizontal line."""
@@ -343,7 +362,6 @@ def plot_test_curves(summary: dict[str, Any], specs: list[RunSpec]) -> bytes:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.ticker import MaxNLocator
 
     metrics = ("mpjpe", "stress", "l2_all", "l2_vis")
     fig, axes = plt.subplots(1, len(metrics), figsize=(4 * len(metrics), 3.4))
@@ -361,14 +379,8 @@ def plot_test_curves(summary: dict[str, Any], specs: list[RunSpec]) -> bytes:
             if v is not None:
                 ax.axhline(v, ls="--", color="k", lw=1, label="100 % (r0)")
         ax.set_title(LABELS[m])
-        ax.set_xlabel("recursion")
-        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    fig.tight_layout()
-    data = _png(fig)
-    plt.close(fig)
-    return data
+        _style_recursion_axis(ax)
+    return _finish(fig, axes)
 
 
 def plot_unlabeled_curves(summary: dict[str, Any], specs: list[RunSpec]) -> bytes:
@@ -379,7 +391,6 @@ def plot_unlabeled_curves(summary: dict[str, Any], specs: list[RunSpec]) -> byte
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.ticker import MaxNLocator
 
     panels = [("unlabeled", "l2_all", "2D L2 (all), model"), ("unlabeled", "mpjpe", "MPJPE"),
               ("unlabeled", "miou", "mIoU"),
@@ -395,14 +406,8 @@ def plot_unlabeled_curves(summary: dict[str, Any], specs: list[RunSpec]) -> byte
             y = [np.nan if v is None else v for v in c[part][key]]
             ax.plot(x, y, marker="o", label=f"{s.labeled_fraction:.0%}")
         ax.set_title(title, fontsize=10)
-        ax.set_xlabel("recursion")
-        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    fig.tight_layout()
-    data = _png(fig)
-    plt.close(fig)
-    return data
+        _style_recursion_axis(ax)
+    return _finish(fig, axes)
 
 
 def plane_choice_stats(categories: list[str], chosen_plane: list[np.ndarray],
