@@ -56,12 +56,12 @@ model:
 
 train:
   epochs: 20                 # recursion 0
-  recursion_epochs: 5        # each recursion r > 0, fine-tuning the previous model
+  recursion_epochs: 20       # each recursion r > 0 (from scratch, as recursion 0; see below)
   steps_per_epoch: 20        # 0: one pass over the samples used
   batch_size: 32
   unlabeled_fraction: 0.5
   lr: 0.001                  # recursion 0
-  recursion_lr: 0.0001       # recursions r > 0 fine-tune the previous model (fresh Adam state)
+  recursion_lr: 0.0001       # only when recursions fine-tune (fresh_start_each_recursion: false)
   weight_decay: 0.0001
   lr_decay_epochs: []
   w_2d: 1.0
@@ -76,7 +76,8 @@ train:
   sync_batchnorm: false      # torchrun on CUDA: SyncBatchNorm over the global batch
   augment_flip: false
   full_labels_no_segmentation: true
-  fresh_start_each_recursion: false
+  fresh_start_each_recursion: true   # retrain from scratch on labeled + pseudo-labeled samples
+                                     # (reports/benchmark_notes.md: fine-tuning kept r0's errors)
 
 infer:
   n_dropout: 50              # N_D

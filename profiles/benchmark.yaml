@@ -6,11 +6,12 @@ data:
   n_test_per_category: 60
 train:
   epochs: 20
-  recursion_epochs: 5
+  recursion_epochs: 20
   steps_per_epoch: 20
   batch_size: 32
   lr: 0.001
   recursion_lr: 0.0001
+  fresh_start_each_recursion: true
 infer:
   n_dropout: 50
 search:

@@ -7,7 +7,7 @@ train:
   epochs: 2
   batch_size: 16
   steps_per_epoch: 0
-  recursion_epochs: 1
+  recursion_epochs: 2
 infer:
   n_dropout: 8
 search:

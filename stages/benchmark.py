@@ -77,8 +77,10 @@ def plan() -> list[RunSpec]:
         RunSpec("bench-no-coordconv", "ablation", "no CoordConv", f,
                 overrides=("model.coordconv=false",)),
         RunSpec("bench-seed2", "seed", "full method, seed 2", f, seed=2, overrides=_seeded(2)),
-        RunSpec("bench-rlr1e-3", "ablation", "recursions fine-tune at lr 1e-3 (as r0)", f,
-                overrides=("train.recursion_lr=0.001",)),
+        RunSpec("bench-finetune", "ablation",
+                "recursions fine-tune the previous model (5 epochs, lr 1e-4)", f,
+                overrides=("train.fresh_start_each_recursion=false", "train.recursion_epochs=5",
+                           "train.recursion_lr=0.0001")),
     ]
 
 

@@ -104,7 +104,7 @@ class ModelSection:
 @dataclass(frozen=True)
 class TrainSection:
     epochs: int = 30  # recursion 0
-    recursion_epochs: int = 3  # recursions r > 0 (fine-tuning from the previous model)
+    recursion_epochs: int = 3  # recursions r > 0 (from scratch or fine-tuning the previous model)
     steps_per_epoch: int = 0  # 0: one pass over the samples used
     batch_size: int = 32
     unlabeled_fraction: float = 0.5  # share of each batch drawn from the unlabeled pool (r > 0)
