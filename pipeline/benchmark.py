@@ -31,7 +31,7 @@ class RunSpec:
     """One experiment of the benchmark: its DVC experiment name, role and setting."""
 
     name: str
-    group: str  # "fraction" | "ablation" | "seed"
+    group: str  # "fraction" | "ablation" | "seed" | "training" (see summarise)
     label: str  # what a reader sees in a table
     labeled_fraction: float
     seed: int = 0
@@ -138,7 +138,9 @@ def summarise(specs: list[RunSpec], runs: dict[str, dict], ablation_fraction: fl
 
     ablations = []
     for s in specs:
-        if s.name not in found or not (s.group == "ablation" or s.name == reference):
+        at_fraction = s.group == "training" and s.labeled_fraction == ablation_fraction
+        if s.name not in found or not (s.group == "ablation" or s.name == reference
+                                       or at_fraction):
             continue
         t = found[s.name]["test"]
         ablations.append({"name": s.name, "label": s.label,
@@ -160,8 +162,30 @@ def summarise(specs: list[RunSpec], runs: dict[str, dict], ablation_fraction: fl
 
     goals = _goals(found, reference, self_training, full_vals, spread)
     return {"runs": found, "missing": missing, "table": table, "ablations": ablations,
+            "training": _training_rows(specs, found),
             "full_model": full_model, "reference": reference, "self_training": self_training,
             "ablation_fraction": ablation_fraction, "spread": spread, "goals": goals}
+
+
+def _training_rows(specs: list[RunSpec], found: dict) -> list[dict[str, Any]]:
+    """Each "training" run (another way to train the recursions) beside the "fraction" run of
+    the same labeled fraction and seed: recursion 0, the default's final and its final."""
+    rows = []
+    for s in specs:
+        if s.group != "training" or s.name not in found:
+            continue
+        base = next((b.name for b in specs if b.group == "fraction" and b.name in found
+                     and b.labeled_fraction == s.labeled_fraction and b.seed == s.seed), None)
+        if base is None:
+            continue
+        row = {"name": s.name, "label": s.label, "default": base,
+               "labeled_fraction": s.labeled_fraction}
+        for m in ("mpjpe", "l2_all"):
+            row[f"{m}_r0"] = _first(found[base]["test"][m])
+            row[f"{m}_default"] = _final(found[base]["test"][m])
+            row[f"{m}_variant"] = _final(found[s.name]["test"][m])
+        rows.append(row)
+    return sorted(rows, key=lambda r: r["labeled_fraction"])
 
 
 def _goals(found: dict, reference: str, self_training: str, full_vals: dict,
@@ -251,6 +275,14 @@ def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     for a in s["ablations"]:
         lines.append(f"| {a['label']} | " + " | ".join(
             _f(a[m], digits=3 if m == "miou" else 2) for m in TEST_METRICS) + " |")
+    if s.get("training"):
+        lines += ["", "## Recursion training per labeled fraction (final recursion, test)", "",
+                  "| labeled | variant | MPJPE r0 | MPJPE default | MPJPE variant | L2 all r0 | "
+                  "L2 all default | L2 all variant |", "|---|---|---|---|---|---|---|---|"]
+        for r in s["training"]:
+            lines.append(f"| {r['labeled_fraction']:.0%} | {r['label']} | " + " | ".join(
+                _f(r[f"{m}_{k}"]) for m in ("mpjpe", "l2_all")
+                for k in ("r0", "default", "variant")) + " |")
     lines += ["", "## Seed-to-seed spread", ""]
     sp = s["spread"]
     lines.append(f"Runs at {s['ablation_fraction']:.0%} labels with different seeds: "

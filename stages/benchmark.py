@@ -49,6 +49,10 @@ SELF_TRAINING = "bench-no-search"
 RECURSIONS = ("r0", "r1", "r2", "r3")
 STAGE_FILES = {"metrics": "metrics.json", "filter": "filter.json", "search": "search.json"}
 TIMINGS = Path("reports/benchmark/timings.json")
+# The previous default of the recursions, run beside the default at 5, 10 and 50 % labels.
+FINETUNE = ("train.fresh_start_each_recursion=false", "train.recursion_epochs=5",
+            "train.recursion_lr=0.0001")
+FINETUNE_LABEL = "recursions fine-tune the previous model (5 epochs, lr 1e-4)"
 
 
 def _seeded(seed: int) -> tuple[str, ...]:
@@ -77,10 +81,9 @@ def plan() -> list[RunSpec]:
         RunSpec("bench-no-coordconv", "ablation", "no CoordConv", f,
                 overrides=("model.coordconv=false",)),
         RunSpec("bench-seed2", "seed", "full method, seed 2", f, seed=2, overrides=_seeded(2)),
-        RunSpec("bench-finetune", "ablation",
-                "recursions fine-tune the previous model (5 epochs, lr 1e-4)", f,
-                overrides=("train.fresh_start_each_recursion=false", "train.recursion_epochs=5",
-                           "train.recursion_lr=0.0001")),
+        RunSpec("bench-finetune", "training", FINETUNE_LABEL, f, overrides=FINETUNE),
+        RunSpec("bench-finetune-f05", "training", FINETUNE_LABEL, 0.05, overrides=FINETUNE),
+        RunSpec("bench-finetune-f50", "training", FINETUNE_LABEL, 0.5, overrides=FINETUNE),
     ]
 
 
@@ -166,10 +169,20 @@ def experiment_refs() -> dict[str, str]:
     return refs
 
 
-def read_run(ref: str) -> dict[str, dict]:
+def recursions_of(spec: RunSpec) -> tuple[str, ...]:
+    """The recursions an experiment reproduces: all, or those its ``targets`` name (a run of
+    ``evaluate_r0`` only still carries the workspace's older ``reports/r1..`` files, which are
+    not its results)."""
+    if not spec.targets:
+        return RECURSIONS
+    return tuple(r for r in RECURSIONS
+                 if any(t.endswith((f"_{r}", f"@{r}")) for t in spec.targets))
+
+
+def read_run(ref: str, recursions: tuple[str, ...] = RECURSIONS) -> dict[str, dict]:
     """``{recursion: {"metrics"|"filter"|"search": dict}}`` of one experiment ref."""
     run: dict[str, dict] = {}
-    for r in RECURSIONS:
+    for r in recursions:
         parts = {}
         for key, fname in STAGE_FILES.items():
             proc = _git("show", f"{ref}:reports/{r}/{fname}", check=False)
@@ -236,7 +249,7 @@ def report_command(
     """Collect the experiments' metrics into reports/benchmark.{md,json} and two PNGs."""
     specs = plan()
     refs = experiment_refs()
-    runs = {s.name: read_run(refs[s.name]) for s in specs if s.name in refs}
+    runs = {s.name: read_run(refs[s.name], recursions_of(s)) for s in specs if s.name in refs}
     runs = {k: v for k, v in runs.items() if v}
     if not runs:
         typer.echo("error: refs/exps: no benchmark experiment found; run `pph benchmark run` "

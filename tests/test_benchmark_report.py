@@ -94,6 +94,31 @@ def test_summary_goals_and_report():
     json.dumps(s)  # JSON-able
 
 
+def test_training_variants_sit_beside_the_default_of_their_fraction():
+    specs = [*SPECS, RunSpec("ft10", "training", "fine-tune", 0.1),
+             RunSpec("ft05", "training", "fine-tune", 0.05),
+             RunSpec("ft50", "training", "fine-tune", 0.5)]  # no f50 run: no row
+    runs = {
+        "f10": _run([16.0, 15.0, 14.0, 13.5], [12.0, 11.5, 11.0, 10.5]),
+        "f05": _run([18.0, 17.0, 16.5, 16.4], [14.0, 13.5, 13.2, 13.1]),
+        "f100": {"r0": {"metrics": _metrics(12.0, 8.0)}},
+        "ft10": _run([16.0, 15.5, 15.2, 15.0], [12.0, 11.8, 11.6, 11.4]),
+        "ft05": _run([18.0, 17.8, 17.7, 17.6], [14.0, 13.9, 13.8, 13.7]),
+        "ft50": _run([15.0, 13.0, 12.5, 12.3], [10.0, 9.0, 8.5, 8.1]),
+    }
+    s = summarise(specs, runs, 0.1, "nos", "f10")
+    rows = s["training"]
+    assert [(r["name"], r["default"]) for r in rows] == [("ft05", "f05"), ("ft10", "f10")]
+    r = rows[1]
+    assert (r["mpjpe_r0"], r["mpjpe_default"], r["mpjpe_variant"]) == (16.0, 13.5, 15.0)
+    assert (r["l2_all_r0"], r["l2_all_default"], r["l2_all_variant"]) == (12.0, 10.5, 11.4)
+    # the variant at the ablation fraction is an ablation row too; the others are not
+    assert [a["name"] for a in s["ablations"]] == ["f10", "ft10"]
+    md = render_markdown(s, {})
+    assert "| 5% | fine-tune | 18.00 | 16.40 | 17.60 | 14.00 | 13.10 | 13.70 |" in md
+    assert "| 10% | fine-tune | 16.00 | 13.50 | 15.00 | 12.00 | 10.50 | 11.40 |" in md
+
+
 def test_regression_is_flagged():
     runs = {"f10": _run([16.0, 15.0, 16.5, 16.0], [12.0, 11.0, 11.5, 11.2],
                         acc=(0.95, 0.93, 0.9)),
@@ -137,7 +162,10 @@ def test_plan_commands_are_valid_experiments():
     assert len(names) == len(set(names)) and REFERENCE in names and SELF_TRAINING in names
     fractions = sorted(s.labeled_fraction for s in specs if s.group == "fraction")
     assert fractions == [0.05, 0.1, 0.5, 1.0]
-    assert all(s.labeled_fraction == ABLATION_FRACTION for s in specs if s.group != "fraction")
+    assert all(s.labeled_fraction == ABLATION_FRACTION for s in specs
+               if s.group in ("ablation", "seed"))
+    # every recursion-training variant has a default run of its fraction to sit beside
+    assert {s.labeled_fraction for s in specs if s.group == "training"} <= set(fractions)
     for s in specs:
         argv = exp_command(s)
         assert argv[:5] == ["dvc", "exp", "run", "-n", s.name]
@@ -182,3 +210,14 @@ def test_runs_are_read_from_experiment_refs(tmp_path, monkeypatch):
     run = read_run(refs["bench-f10"])
     assert list(run) == ["r0"] and run["r0"]["metrics"]["test"]["mpjpe"]["mean"] == 16.0
     assert "filter" not in run["r0"]
+
+
+def test_partial_runs_read_only_their_recursions():
+    """The 100 % run reproduces evaluate_r0 only; its ref's older reports/r1.. are ignored."""
+    from stages.benchmark import RECURSIONS, plan, recursions_of
+
+    specs = {s.name: s for s in plan()}
+    assert recursions_of(specs["bench-f100"]) == ("r0",)
+    assert recursions_of(specs["bench-f10"]) == RECURSIONS
+    assert recursions_of(RunSpec("x", "fraction", "x", 0.1,
+                                 targets=("evaluate@r2",))) == ("r2",)
