@@ -16,7 +16,7 @@ ground-truth segmentation, the ceiling of the search for these predictions (``--
 the same). ``--direction oracle`` replaces the visibility reasoning's depth direction by the one
 that orders the depths like the ground truth.
 
-The breakdown splits the keypoints of the default setting (``search.*`` of params.yaml) by
+The breakdown splits the keypoints of the default setting (``search.*`` of ``--params``) by
 whether eq. 6 found a qualifying plane for them and by ground-truth visibility: share, error
 before and after. Writes ``reports/bench/search_quality_<labels>[_oracle].json``.
 """
@@ -33,6 +33,7 @@ import numpy as np
 from pipeline.data.prepared import load_prepared
 from pipeline.data.pseudo_io import align, decode_maps, read_artifact
 from pipeline.metrics import aggregate_per_category
+from pipeline.pseudo_metrics import direction_accuracy, true_direction
 from pipeline.pseudolabel import search_targets
 from stages.common import config_from
 from stages.prepare import hulls_for
@@ -58,14 +59,9 @@ def _errors(points: list[np.ndarray], gt: list[np.ndarray], vis: list[np.ndarray
 
 
 def oracle_direction(keypoints_3d: list[np.ndarray], gt_3d: list[np.ndarray]) -> np.ndarray:
-    """Per sample ``+1`` if the predicted centred depths correlate positively with the ground
-    truth's, else ``-1`` (the direction :func:`pipeline.pseudo_metrics.direction_accuracy`
-    counts as right)."""
-    out = np.ones(len(keypoints_3d), np.int8)
-    for i, (p, g) in enumerate(zip(keypoints_3d, gt_3d, strict=True)):
-        zp, zg = p[:, 2] - p[:, 2].mean(), g[:, 2] - g[:, 2].mean()
-        out[i] = 1 if float(np.dot(zp, zg)) > 0 else -1
-    return out
+    """Per sample the right depth direction (:func:`pipeline.pseudo_metrics.true_direction`),
+    ``-1`` for the degenerate samples that have none."""
+    return np.where(true_direction(keypoints_3d, gt_3d) > 0, 1, -1).astype(np.int8)
 
 
 def breakdown(predictions: list[np.ndarray], targets: list[np.ndarray],
@@ -104,10 +100,11 @@ def _search(hulls, unl, rows, direction, labels, n_q, rounds, s0, s1, seed):
 
 
 def run(recursion: str = "r1", labels: str = "pseudo", direction: str = "chosen",
-        quick: bool = False, data_dir: Path = ROOT / "data") -> dict:
+        quick: bool = False, data_dir: Path = ROOT / "data",
+        params: Path = ROOT / "params.yaml") -> dict:
     if labels not in LABELS:
         raise ValueError(f"labels must be one of {LABELS}, got {labels!r}")
-    cfg = config_from(ROOT / "params.yaml", None)
+    cfg = config_from(params, None)
     hulls = hulls_for(cfg.data)
     prep = load_prepared(data_dir / "prepared/train.parquet", hulls)
     unl = prep.subset(~prep.is_labeled)
@@ -128,9 +125,8 @@ def run(recursion: str = "r1", labels: str = "pseudo", direction: str = "chosen"
     gt = [unl.keypoints_2d[i, s].astype(np.float64) for i, s in enumerate(sl)]
     vis = [unl.visibility[i, s] for i, s in enumerate(sl)]
     chosen = np.asarray([ft.column("direction")[int(i)].as_py() for i in fi], np.int8)
-    oracle = oracle_direction(rows.keypoints_3d, [unl.keypoints_3d[i, s]
-                                                  for i, s in enumerate(sl)])
-    dirs = oracle if direction == "oracle" else chosen
+    gt3 = [unl.keypoints_3d[i, s] for i, s in enumerate(sl)]
+    dirs = oracle_direction(rows.keypoints_3d, gt3) if direction == "oracle" else chosen
     before = _errors(rows.keypoints_2d, gt, vis, unl.categories)
     per_sample = np.array([np.linalg.norm(p - g, axis=1).mean()
                            for p, g in zip(rows.keypoints_2d, gt, strict=True)])
@@ -138,20 +134,18 @@ def run(recursion: str = "r1", labels: str = "pseudo", direction: str = "chosen"
                    np.percentile(per_sample, [10, 25, 50, 75, 90]).round(2).tolist(),
                    strict=True))
     s = cfg.search
-    default = _search(hulls, unl, rows, dirs, maps, s.n_candidates, s.n_rounds, s.sigma,
-                      s.sigma, s.seed)
+    default = (s.n_rounds, s.n_candidates, s.sigma, s.sigma)
     out = {"recursion": recursion, "labels": labels, "direction": direction,
-           "direction_accuracy": float((chosen == oracle).mean()),
+           "direction_accuracy": direction_accuracy(chosen, rows.keypoints_3d, gt3,
+                                                    unl.categories)["mean"],
            "n_samples": len(unl), "prediction_error_px": {"all": before[0], "vis": before[1]},
-           "prediction_error_percentiles_px": pct,
-           "breakdown": {"setting": {"n_rounds": s.n_rounds, "n_candidates": s.n_candidates,
-                                     "sigma": s.sigma},
-                         "groups": breakdown(rows.keypoints_2d, default.targets,
-                                             default.chosen_plane, gt, vis)},
-           "settings": []}
-    for rounds, n_q, s0, s1 in QUICK if quick else SETTINGS:
+           "prediction_error_percentiles_px": pct, "settings": []}
+    results = {}
+    for setting in QUICK if quick else SETTINGS:
+        rounds, n_q, s0, s1 = setting
         t0 = time.perf_counter()
-        res = _search(hulls, unl, rows, dirs, maps, n_q, rounds, s0, s1, s.seed)
+        res = results[setting] = _search(hulls, unl, rows, dirs, maps, n_q, rounds, s0, s1,
+                                         s.seed)
         dt = time.perf_counter() - t0
         after = _errors(res.targets, gt, vis, unl.categories)
         out["settings"].append({"n_rounds": rounds, "n_candidates": n_q, "sigma": s0,
@@ -159,6 +153,13 @@ def run(recursion: str = "r1", labels: str = "pseudo", direction: str = "chosen"
                                 "sigma_end_px": s1 * cfg.data.image_size,
                                 "target_error_px": {"all": after[0], "vis": after[1]},
                                 "seconds": round(dt, 2)})
+    rounds, n_q, s0, s1 = default
+    default_res = (results[default] if default in results
+                   else _search(hulls, unl, rows, dirs, maps, n_q, rounds, s0, s1, s.seed))
+    out["breakdown"] = {"setting": {"n_rounds": s.n_rounds, "n_candidates": s.n_candidates,
+                                    "sigma": s.sigma},
+                        "groups": breakdown(rows.keypoints_2d, default_res.targets,
+                                            default_res.chosen_plane, gt, vis)}
     return out
 
 
@@ -171,9 +172,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--data-dir", type=Path, default=ROOT / "data",
                         help="directory holding prepared/ and <rK>/{mc,filtered}")
+    parser.add_argument("--params", type=Path, default=ROOT / "params.yaml",
+                        help="params file whose search.* is the breakdown's setting (keep it "
+                             "stable: a running `dvc exp run` rewrites params.yaml)")
     a = parser.parse_args(argv)
     labels = "gt" if a.gt_labels else a.labels
-    r = run(a.recursion, labels, a.direction, a.quick, a.data_dir)
+    r = run(a.recursion, labels, a.direction, a.quick, a.data_dir, a.params)
     p = r["prediction_error_px"]
     print(f"{r['recursion']}, {r['n_samples']} unlabeled samples, labels: {r['labels']}, "
           f"direction: {r['direction']} (chosen = oracle for {r['direction_accuracy']:.1%}); "

@@ -34,6 +34,17 @@ def label_quality(pseudo: np.ndarray, gt: np.ndarray | None, categories: list[st
     return out
 
 
+def true_direction(keypoints_3d: list[np.ndarray], gt_3d: list[np.ndarray]) -> np.ndarray:
+    """Per sample, the depth direction (``+1``/``-1``) under which the predicted keypoints'
+    centred depths have a positive inner product with the ground truth's; ``0`` when the
+    product is zero (degenerate: neither direction is right)."""
+    out = np.zeros(len(keypoints_3d), np.int8)
+    for i, (p, g) in enumerate(zip(keypoints_3d, gt_3d, strict=True)):
+        dot = float(np.dot(p[:, 2] - p[:, 2].mean(), g[:, 2] - g[:, 2].mean()))
+        out[i] = np.sign(dot)
+    return out
+
+
 def direction_accuracy(
     direction: np.ndarray,
     keypoints_3d: list[np.ndarray],
@@ -41,14 +52,9 @@ def direction_accuracy(
     categories: list[str],
 ) -> dict:
     """Share of samples whose chosen depth direction (visibility reasoning, ``+1``/``-1``)
-    orders the keypoints' depths like the ground truth: the centred depths of
-    ``direction * z_pred`` and ``z_gt`` have a positive inner product. Degenerate samples
-    (zero inner product) count as wrong."""
-    ok = np.zeros(len(direction))
-    for i, (d, p, g) in enumerate(zip(direction, keypoints_3d, gt_3d, strict=True)):
-        zp = d * (p[:, 2] - p[:, 2].mean())
-        zg = g[:, 2] - g[:, 2].mean()
-        ok[i] = float(np.dot(zp, zg) > 0)
+    orders the keypoints' depths like the ground truth (:func:`true_direction`); degenerate
+    samples count as wrong."""
+    ok = (np.asarray(direction) == true_direction(keypoints_3d, gt_3d)).astype(np.float64)
     return _agg(ok, categories)
 
 
