@@ -25,10 +25,18 @@ Conventions (they hold for every function in this module):
   or top boundary are inside, on a right or bottom boundary outside, so polygons that share an
   edge cover each pixel once.
 * Depth inside a plane: ``z = a x + b y + c``, the least-squares plane through the plane's
-  vertices ``(x, y, z)`` (exact for planar polygons). The fit is degenerate when the 2D vertices
-  are coincident or collinear: with the vertices centred and divided by their largest absolute
-  coordinate, the 2x2 scatter matrix ``S`` has ``det S <= 1e-10 * trace(S)**2``. Then
-  ``a = b = 0`` and ``c`` is the mean vertex depth; such a polygon covers (almost) no centres.
+  vertices ``(x, y, z)``, to rounding (so the exact plane of a planar polygon, also when one
+  vertex is far from the others or coordinates are huge). The fit is degenerate when the 2D
+  vertices are coincident or collinear to rounding, i.e. every triangle of three of them is
+  flat. For a triangle, take the corner where ``perm = |e1x e2y| + |e2x e1y|`` is smallest
+  (``e1``, ``e2`` the edge vectors from that corner in float64; the first corner in polygon
+  order on ties); the triangle is flat when twice its signed area there,
+  ``D = e1x e2y - e2x e1y``, has ``|D| <= 1e-12 * perm`` (so D is below ~2000 times its
+  rounding error, about 4 eps perm; exactly collinear vertices make flat triangles). The rule
+  does not depend on translation or on scaling x or y (each axis separately, up to rounding),
+  nor on far-away vertices (a far vertex and two near ones out of line with it make a triangle
+  that is not flat). Then ``a = b = 0`` and ``c`` is the mean vertex depth; such a polygon
+  covers (almost) no centres.
 * Z-buffer: depths are compared in float64; each pixel shows the front-most (minimum depth)
   covering plane, ties going to the lower plane index. The ``depth`` output is float32 (depths
   beyond float32's range saturate to +-inf; ``planar_map`` tells background apart).
@@ -40,6 +48,7 @@ the image), with the z-buffer test per covered pixel.
 
 from __future__ import annotations
 
+import math
 import operator
 from typing import NamedTuple
 
@@ -55,7 +64,9 @@ __all__ = [
 
 COORD_LIMIT = 1e150  # vertices with |x|, |y| or |z| beyond this are invalid
 COEF_LIMIT = 1e300  # planes with |a|, |b| or |c| beyond this are not drawable
-DEGENERATE_RTOL = 1e-10  # det S <= DEGENERATE_RTOL * trace(S)**2: collinear / coincident
+DEGENERATE_RTOL = 1e-12  # a triangle is flat when |D| <= DEGENERATE_RTOL * perm (docstring)
+FAST_RTOL = 1e-4  # det S > FAST_RTOL * trace(S)**2: normal equations (cond S < ~1e4) ...
+FAST_LRATIO = 64.0  # ... and max / min vertex depth terms <= FAST_LRATIO (see _fit_plane)
 MAX_IMAGE_SIZE = 1_000_000  # height and width bound (keeps a*u + b*v + c finite)
 
 
@@ -84,8 +95,12 @@ def _gather(vertices, depths, planes, nverts, valid, b, p, xs, ys, zs):
         y = vertices[b, k, 1]
         z = depths[b, k]
         # `not (|.| <= limit)` is also true for NaN.
-        if not (valid[b, k] and abs(x) <= COORD_LIMIT and abs(y) <= COORD_LIMIT
-                and abs(z) <= COORD_LIMIT):
+        if not (
+            valid[b, k]
+            and abs(x) <= COORD_LIMIT
+            and abs(y) <= COORD_LIMIT
+            and abs(z) <= COORD_LIMIT
+        ):
             return -1
         xs[i] = x
         ys[i] = y
@@ -95,7 +110,13 @@ def _gather(vertices, depths, planes, nverts, valid, b, p, xs, ys, zs):
 
 @numba.njit(cache=True)
 def _fit_plane(xs, ys, zs, n):
-    """Least-squares z = a x + b y + c through n vertices; returns (a, b, c, ok)."""
+    """Least-squares z = a x + b y + c through n vertices; returns (a, b, c, ok).
+
+    Well-conditioned polygons (centred scatter matrix with ``det S > FAST_RTOL * trace(S)**2``
+    and no vertex far nearer the origin in depth terms than the others) solve the centred,
+    scaled normal equations; all others go to :func:`_fit_plane_triangles`, which also decides
+    degeneracy. Both give the least-squares plane to rounding.
+    """
     mx = 0.0
     my = 0.0
     mz = 0.0
@@ -109,8 +130,6 @@ def _fit_plane(xs, ys, zs, n):
     s = 0.0
     for i in range(n):
         s = max(s, abs(xs[i] - mx), abs(ys[i] - my))
-    a = 0.0
-    bb = 0.0
     if s > 0.0:
         suu = 0.0
         suw = 0.0
@@ -128,12 +147,155 @@ def _fit_plane(xs, ys, zs, n):
             swt += w * t
         det = suu * sww - suw * suw
         tr = suu + sww
-        if det > DEGENERATE_RTOL * tr * tr:
+        if det > FAST_RTOL * tr * tr:
+            # Condition number of S below ~1 / FAST_RTOL: the normal equations lose at most
+            # ~n * eps / FAST_RTOL, and such a polygon is never degenerate (no flat triangles).
             a = (sww * sut - suw * swt) / det / s
             bb = (suu * swt - suw * sut) / det / s
-    c = mz - a * mx - bb * my
-    ok = abs(a) <= COEF_LIMIT and abs(bb) <= COEF_LIMIT and abs(c) <= COEF_LIMIT
-    return a, bb, c, ok
+            c = mz - a * mx - bb * my
+            # The centroid form has rounding errors ~eps * max_i L_i with L_i the depth terms
+            # |z| + |a x| + |b y| at vertex i: fine unless some vertex has far smaller terms
+            # (nearer the origin in depth), as with far-away vertices.
+            lmin = np.inf
+            lmax = 0.0
+            for i in range(n):
+                li = abs(zs[i]) + abs(a * xs[i]) + abs(bb * ys[i])
+                lmin = min(lmin, li)
+                lmax = max(lmax, li)
+            if lmax <= FAST_LRATIO * lmin:
+                return a, bb, c, _coefficients_ok(a, bb, c)
+    a, bb, c = _fit_plane_triangles(xs, ys, zs, n, mz)
+    return a, bb, c, _coefficients_ok(a, bb, c)
+
+
+@numba.njit(cache=True)
+def _coefficients_ok(a, bb, c):
+    """Whether the plane is drawable: |a|, |b|, |c| <= COEF_LIMIT (False for NaN)."""
+    return abs(a) <= COEF_LIMIT and abs(bb) <= COEF_LIMIT and abs(c) <= COEF_LIMIT
+
+
+@numba.njit(cache=True)
+def _fit_plane_triangles(xs, ys, zs, n, mean_z):
+    """Least-squares plane by Jacobi's formula; (0, 0, mean_z) when every triangle is flat.
+
+    The least-squares solution is the average of the exact planes ``(a_T, b_T, c_T)`` through
+    every triangle T of three vertices, weighted by the squared doubled areas ``D_T**2``
+    (Jacobi's theorem, from Cauchy-Binet). Per triangle:
+
+    * D from the corner with the smallest ``perm = |e1x e2y| + |e2x e1y|`` (e1, e2 the edge
+      vectors from that corner): its rounding error is below ~4 eps * perm there, whatever the
+      polygon's scale or how far the other vertices are (the flatness test of the docstring);
+    * the triangle's plane from the 2x2 system ``e1 . (a, b) = dz1, e2 . (a, b) = dz2`` by
+      Gaussian elimination with scaled partial pivoting (backward stable row by row: the plane
+      passes through the vertices to rounding even for slivers, whose tilt the data hardly
+      fix, and for edges of very different lengths), and
+      ``c_T = z - a_T x - b_T y`` at the corner where those terms are smallest (a far vertex
+      does not swamp it). Flat triangles count too (their weight is tiny unless the polygon is
+      a sliver anyway), except for planes beyond COEF_LIMIT.
+
+    Sums are scaled by a power of two just above max |D| (exact, no overflow for coordinates up
+    to COORD_LIMIT). O(n**3): for the few polygons that the normal equations would get wrong.
+    """
+    nonflat = False
+    w = 0.0
+    sa = 0.0
+    sb = 0.0
+    sc = 0.0
+    inv = 1.0  # 2**-ex, the scale of the sums
+    dlim = 0.0  # 2**ex: a larger |D| rescales
+    ex = -1100
+    for i in range(n - 2):
+        xi = xs[i]
+        yi = ys[i]
+        zi = zs[i]
+        for j in range(i + 1, n - 1):
+            xj = xs[j]
+            yj = ys[j]
+            zj = zs[j]
+            ax = xj - xi  # edge i -> j
+            ay = yj - yi
+            az = zj - zi
+            for k in range(j + 1, n):
+                xk = xs[k]
+                yk = ys[k]
+                zk = zs[k]
+                bx = xk - xi  # edge i -> k
+                by = yk - yi
+                bz = zk - zi
+                cx = xk - xj  # edge j -> k
+                cy = yk - yj
+                cz = zk - zj
+                p1 = ax * by  # D = p1 - p2 from corner i, p4 - p3 from j, p5 - p6 from k
+                p2 = bx * ay
+                p3 = cx * ay
+                p4 = ax * cy
+                p5 = bx * cy
+                p6 = cx * by
+                mi = abs(p1) + abs(p2)
+                mj = abs(p3) + abs(p4)
+                mk = abs(p5) + abs(p6)
+                if mi <= mj and mi <= mk:  # e1 = i->j, e2 = i->k
+                    d = p1 - p2
+                    perm = mi
+                    e1x, e1y, e1z, e2x, e2y, e2z = ax, ay, az, bx, by, bz
+                elif mj <= mk:  # e1 = j->k, e2 = j->i
+                    d = p4 - p3
+                    perm = mj
+                    e1x, e1y, e1z, e2x, e2y, e2z = cx, cy, cz, -ax, -ay, -az
+                else:  # e1 = k->i, e2 = k->j
+                    d = p5 - p6
+                    perm = mk
+                    e1x, e1y, e1z, e2x, e2y, e2z = -bx, -by, -bz, -cx, -cy, -cz
+                ad = abs(d)
+                if ad >= dlim:  # new scale 2**e > |D|; rescaling by powers of two is exact
+                    e = max(math.frexp(ad)[1], -1020)
+                    f = math.ldexp(1.0, 2 * (ex - e))
+                    w *= f
+                    sa *= f
+                    sb *= f
+                    sc *= f
+                    ex = e
+                    inv = math.ldexp(1.0, -e)
+                    dlim = math.ldexp(1.0, e)
+                if ad > DEGENERATE_RTOL * perm:
+                    nonflat = True
+                if d == 0.0:
+                    continue  # no weight
+                # The triangle's plane: e1 . (a, b) = e1z, e2 . (a, b) = e2z, eliminating x with
+                # scaled partial pivoting (pivot row: larger |ex| / max(|ex|, |ey|)), so a long
+                # edge to a far vertex never contaminates a short one.
+                if abs(e1x) * max(abs(e2x), abs(e2y)) >= abs(e2x) * max(abs(e1x), abs(e1y)):
+                    px, py, pz, qx, qy, qz = e1x, e1y, e1z, e2x, e2y, e2z
+                else:
+                    px, py, pz, qx, qy, qz = e2x, e2y, e2z, e1x, e1y, e1z
+                m = qx / px  # px != 0 as D != 0
+                pivot = qy - m * py
+                if pivot == 0.0:
+                    continue  # only for a flat triangle, to rounding
+                tb = (qz - m * pz) / pivot
+                ta = (pz - py * tb) / px
+                li = abs(zi) + abs(ta * xi) + abs(tb * yi)
+                lj = abs(zj) + abs(ta * xj) + abs(tb * yj)
+                lk = abs(zk) + abs(ta * xk) + abs(tb * yk)
+                if li <= lj and li <= lk:
+                    tc = zi - ta * xi - tb * yi
+                elif lj <= lk:
+                    tc = zj - ta * xj - tb * yj
+                else:
+                    tc = zk - ta * xk - tb * yk
+                if not (abs(ta) <= COEF_LIMIT and abs(tb) <= COEF_LIMIT and abs(tc) <= COEF_LIMIT):
+                    continue  # a flat triangle's plane beyond the drawable range (or NaN)
+                r = d * inv
+                rr = r * r
+                w += rr
+                sa += rr * ta
+                sb += rr * tb
+                sc += rr * tc
+    if not nonflat:
+        return 0.0, 0.0, mean_z
+    if w == 0.0:  # every triangle's plane beyond COEF_LIMIT: not drawable
+        return np.nan, np.nan, np.nan
+    return sa / w, sb / w, sc / w
 
 
 @numba.njit(cache=True)
@@ -160,8 +322,20 @@ def _coefficients_kernel(vertices, depths, planes, nverts, valid, coef, drawable
 
 
 @numba.njit(cache=True)
-def _render_kernel(vertices, depths, planes, nverts, valid, active, with_masks,
-                   planar_map, depth, masks, area, visible_area):
+def _render_kernel(
+    vertices,
+    depths,
+    planes,
+    nverts,
+    valid,
+    active,
+    with_masks,
+    planar_map,
+    depth,
+    masks,
+    area,
+    visible_area,
+):
     """Rasterises every active, drawable plane of every sample into the preallocated outputs."""
     n_batch, height, width = planar_map.shape
     n_planes, max_v = planes.shape
@@ -257,13 +431,15 @@ def _check_inputs(vertices, depths, planes, valid, active=None, check_active=Fal
     if depths.shape != (n_batch, n_kp):
         raise ValueError(
             f"depths must have shape (B, K) = {(n_batch, n_kp)} to match vertices, "
-            f"got {depths.shape}")
+            f"got {depths.shape}"
+        )
 
     planes = np.asarray(planes)
     if planes.ndim != 2 or not np.issubdtype(planes.dtype, np.integer):
         raise ValueError(
             f"planes must be an integer array (P, V) of keypoint indices, "
-            f"got dtype {planes.dtype} and shape {planes.shape}")
+            f"got dtype {planes.dtype} and shape {planes.shape}"
+        )
     if planes.shape[1] < 3:
         raise ValueError(f"planes must have V >= 3 vertex slots, got shape {planes.shape}")
     planes = np.ascontiguousarray(planes, dtype=np.int64)
@@ -272,19 +448,22 @@ def _check_inputs(vertices, depths, planes, valid, active=None, check_active=Fal
         p = int(np.argwhere(bad)[0, 0])
         raise ValueError(
             f"planes must hold keypoint indices in [0, K={n_kp}) or -1 padding; "
-            f"plane {p} is {planes[p].tolist()}")
+            f"plane {p} is {planes[p].tolist()}"
+        )
     real = planes >= 0
     gaps = real[:, 1:] & ~real[:, :-1]
     if gaps.any():
         p = int(np.argwhere(gaps)[0, 0])
         raise ValueError(
             f"planes must be padded with -1 only at the end of a row; "
-            f"plane {p} is {planes[p].tolist()}")
+            f"plane {p} is {planes[p].tolist()}"
+        )
     nverts = real.sum(axis=1).astype(np.int64)
     if (nverts < 3).any():
         p = int(np.argmax(nverts < 3))
         raise ValueError(
-            f"each plane needs at least 3 real vertices; plane {p} is {planes[p].tolist()}")
+            f"each plane needs at least 3 real vertices; plane {p} is {planes[p].tolist()}"
+        )
 
     valid = _check_mask(valid, "valid", (n_batch, n_kp), "(B, K)")
     if check_active:
@@ -299,7 +478,8 @@ def _check_mask(mask, name, shape, shape_name):
     if mask.dtype != np.bool_ or mask.shape != shape:
         raise ValueError(
             f"{name} must be a bool array of shape {shape_name} = {shape}, "
-            f"got dtype {mask.dtype} and shape {mask.shape}")
+            f"got dtype {mask.dtype} and shape {mask.shape}"
+        )
     return np.ascontiguousarray(mask)
 
 
@@ -374,7 +554,8 @@ def render_planar_maps(
     height = _check_size(height, "height")
     width = _check_size(width, "width")
     vertices, depths, planes, nverts, valid, active = _check_inputs(
-        vertices, depths, planes, valid, active, check_active=True)
+        vertices, depths, planes, valid, active, check_active=True
+    )
     n_batch, n_planes = vertices.shape[0], planes.shape[0]
 
     planar_map = np.empty((n_batch, height, width), dtype=np.int32)
@@ -385,8 +566,20 @@ def render_planar_maps(
         masks = np.zeros((1, 1, 1, 1), dtype=np.bool_)  # placeholder, never written
     area = np.empty((n_batch, n_planes), dtype=np.int64)
     visible_area = np.empty((n_batch, n_planes), dtype=np.int64)
-    _render_kernel(vertices, depths, planes, nverts, valid, active, bool(return_masks),
-                   planar_map, depth, masks, area, visible_area)
+    _render_kernel(
+        vertices,
+        depths,
+        planes,
+        nverts,
+        valid,
+        active,
+        bool(return_masks),
+        planar_map,
+        depth,
+        masks,
+        area,
+        visible_area,
+    )
 
     hidden_fraction = np.ones((n_batch, n_planes), dtype=np.float64)
     covered = area > 0
@@ -414,5 +607,6 @@ def planar_map_to_labels(planar_map: np.ndarray) -> np.ndarray:
     if planar_map.size and (planar_map.min() < -1 or planar_map.max() > 254):
         raise ValueError(
             f"planar_map must hold plane indices in [-1, 254] to fit uint8 labels, "
-            f"got range [{planar_map.min()}, {planar_map.max()}]")
+            f"got range [{planar_map.min()}, {planar_map.max()}]"
+        )
     return (planar_map + 1).astype(np.uint8)
