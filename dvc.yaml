@@ -2,24 +2,49 @@
 # params.yaml's `recursions` (rK: {prev: r(K-1)}) turns the previous model's predictions on
 # the unlabeled samples into pseudo-labels and retrains:
 #   infer@rK -> filter@rK -> search@rK -> train@rK -> evaluate@rK
-# Every stage lists its own module and the library code it uses, and exactly the params it
-# reads. The stages that can run distributed (train_r0, train, infer, filter, search) start
-# with `${launcher}`: `python` in params.yaml; on a cluster e.g.
+# The stages that can run distributed (train_r0, train, infer, filter, search) start with
+# `${launcher}`: `python` in params.yaml; on a cluster e.g.
 # `torchrun --standalone --nproc_per_node 8` (README "Scaling out", docs/scaling.md).
+#
+# Every stage lists (tests/test_dvc_deps.py checks the deps: each one needed, none missing)
+# - its code: every file of `pipeline/` and `stages/` that `python -m stages.cli <command>`
+#   imports, at any depth and including imports inside functions (stages/cli.py, the
+#   command's module, their imports ...); a whole package where the stage imports all or
+#   nearly all of it (pipeline/hulls also holds the built-in hull files);
+# - its data: every path its cmd passes (outputs under outs/metrics/plots), and for prepare
+#   the files that its params point at (`${data.hulls}`, `${data.pascal3d.*}`; DVC needs each
+#   to exist, so while the source is synthetic params.yaml points the PASCAL3D+ ones at
+#   data/README.md; docs/pascal3d.md, "DVC dependencies");
+# - exactly the params it reads.
+# Every path option of a stage command is required, so the cmd names each one.
 stages:
   prepare:
     cmd: python -m stages.cli prepare --out data/prepared
     deps:
+      - stages/__init__.py
+      - stages/cli.py
       - stages/prepare.py
-      - pipeline/data/prepared.py
-      - pipeline/data/synthetic.py
-      - pipeline/data/pascal3d.py
-      - pipeline/data/split.py
-      - pipeline/data/png.py
-      - pipeline/data/parquet.py
-      - pipeline/synth
-      - pipeline/hulls
+      - stages/common.py
+      - stages/config.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
+      - pipeline/errors.py
+      - pipeline/numerics.py
       - pipeline/raster.py
+      - pipeline/data/__init__.py
+      - pipeline/data/parquet.py
+      - pipeline/data/pascal3d.py
+      - pipeline/data/png.py
+      - pipeline/data/prepared.py
+      - pipeline/data/split.py
+      - pipeline/data/synthetic.py
+      - pipeline/hulls
+      - pipeline/synth
+      # the files the data params point at (stages/prepare.py RAW_INPUT_PARAMS)
+      - ${data.hulls}
+      - ${data.pascal3d.train_json}
+      - ${data.pascal3d.val_json}
+      - ${data.pascal3d.image_root}
     params:
       - data
     outs:
@@ -28,15 +53,44 @@ stages:
   baseline:
     cmd: >-
       python -m stages.cli evaluate -r baseline --baseline --no-progress
+      --train-data data/prepared/train.parquet --test-data data/prepared/test.parquet
       --metrics-out reports/baseline/metrics.json
       --predictions-out data/baseline/predictions.parquet
     deps:
+      - stages/__init__.py
+      - stages/cli.py
       - stages/evaluate.py
-      - pipeline/evaluation.py
-      - pipeline/metrics.py
-      - pipeline/data/prepared.py
+      - stages/build.py
+      - stages/common.py
+      - stages/config.py
+      - stages/prepare.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
       - pipeline/checkpoint.py
       - pipeline/coords.py
+      - pipeline/distributed.py
+      - pipeline/engine.py
+      - pipeline/errors.py
+      - pipeline/evaluation.py
+      - pipeline/geometry.py
+      - pipeline/losses.py
+      - pipeline/metrics.py
+      - pipeline/numerics.py
+      - pipeline/raster.py
+      - pipeline/trainset.py
+      - pipeline/data/__init__.py
+      - pipeline/data/parquet.py
+      - pipeline/data/pascal3d.py
+      - pipeline/data/png.py
+      - pipeline/data/prepared.py
+      - pipeline/data/split.py
+      - pipeline/data/synthetic.py
+      - pipeline/hulls
+      - pipeline/nets
+      - pipeline/pseudo/__init__.py
+      - pipeline/pseudo/mc.py
+      - pipeline/pseudo/welch.py
+      - pipeline/synth
       - data/prepared
     params:
       - data
@@ -48,20 +102,35 @@ stages:
 
   train_r0:
     cmd: >-
-      ${launcher} -m stages.cli train -r r0 --no-progress --out models/r0/model.pt
-      --curve reports/r0/train_log.csv
+      ${launcher} -m stages.cli train -r r0 --no-progress --data data/prepared/train.parquet
+      --out models/r0/model.pt --curve reports/r0/train_log.csv
     deps:
+      - stages/__init__.py
+      - stages/cli.py
       - stages/train.py
-      - pipeline/distributed.py
       - stages/build.py
-      - pipeline/engine.py
-      - pipeline/trainset.py
-      - pipeline/data
+      - stages/common.py
+      - stages/config.py
+      - stages/prepare.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
       - pipeline/checkpoint.py
       - pipeline/coords.py
-      - pipeline/losses.py
-      - pipeline/nets
+      - pipeline/distributed.py
+      - pipeline/engine.py
+      - pipeline/errors.py
       - pipeline/geometry.py
+      - pipeline/losses.py
+      - pipeline/numerics.py
+      - pipeline/raster.py
+      - pipeline/trainset.py
+      - pipeline/data
+      - pipeline/hulls
+      - pipeline/nets
+      - pipeline/pseudo/__init__.py
+      - pipeline/pseudo/mc.py
+      - pipeline/pseudo/welch.py
+      - pipeline/synth
       - data/prepared/train.parquet
     params:
       - data
@@ -78,16 +147,43 @@ stages:
   evaluate_r0:
     cmd: >-
       python -m stages.cli evaluate -r r0 --no-progress --model models/r0/model.pt
+      --train-data data/prepared/train.parquet --test-data data/prepared/test.parquet
       --metrics-out reports/r0/metrics.json --predictions-out data/r0/predictions.parquet
     deps:
+      - stages/__init__.py
+      - stages/cli.py
       - stages/evaluate.py
-      - pipeline/evaluation.py
-      - pipeline/metrics.py
-      - pipeline/data/prepared.py
+      - stages/build.py
+      - stages/common.py
+      - stages/config.py
+      - stages/prepare.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
       - pipeline/checkpoint.py
       - pipeline/coords.py
+      - pipeline/distributed.py
       - pipeline/engine.py
+      - pipeline/errors.py
+      - pipeline/evaluation.py
+      - pipeline/geometry.py
+      - pipeline/losses.py
+      - pipeline/metrics.py
+      - pipeline/numerics.py
+      - pipeline/raster.py
+      - pipeline/trainset.py
+      - pipeline/data/__init__.py
+      - pipeline/data/parquet.py
+      - pipeline/data/pascal3d.py
+      - pipeline/data/png.py
+      - pipeline/data/prepared.py
+      - pipeline/data/split.py
+      - pipeline/data/synthetic.py
+      - pipeline/hulls
       - pipeline/nets
+      - pipeline/pseudo/__init__.py
+      - pipeline/pseudo/mc.py
+      - pipeline/pseudo/welch.py
+      - pipeline/synth
       - models/r0/model.pt
       - data/prepared
     params:
@@ -108,19 +204,34 @@ stages:
     do:
       cmd: >-
         ${launcher} -m stages.cli infer -r ${key} --no-progress --model models/${item.prev}/model.pt
-        --out data/${key}/mc
+        --data data/prepared/train.parquet --out data/${key}/mc
       deps:
+        - stages/__init__.py
+        - stages/cli.py
         - stages/infer.py
-        - pipeline/distributed.py
         - stages/build.py
+        - stages/common.py
+        - stages/config.py
+        - stages/prepare.py
+        - pipeline/__init__.py
+        - pipeline/atomic.py
+        - pipeline/checkpoint.py
+        - pipeline/coords.py
+        - pipeline/distributed.py
         - pipeline/engine.py
+        - pipeline/errors.py
+        - pipeline/geometry.py
+        - pipeline/losses.py
+        - pipeline/numerics.py
+        - pipeline/raster.py
+        - pipeline/trainset.py
+        - pipeline/data
+        - pipeline/hulls
+        - pipeline/nets
+        - pipeline/pseudo/__init__.py
         - pipeline/pseudo/mc.py
         - pipeline/pseudo/welch.py
-        - pipeline/data
-        - pipeline/coords.py
-        - pipeline/checkpoint.py
-        - pipeline/trainset.py
-        - pipeline/nets
+        - pipeline/synth
         - models/${item.prev}/model.pt
         - data/prepared/train.parquet
       params:
@@ -137,19 +248,30 @@ stages:
     foreach: ${recursions}
     do:
       cmd: >-
-        ${launcher} -m stages.cli filter -r ${key} --no-progress --mc data/${key}/mc --out data/${key}/filtered
+        ${launcher} -m stages.cli filter -r ${key} --no-progress --mc data/${key}/mc
+        --data data/prepared/train.parquet --out data/${key}/filtered
         --metrics-out reports/${key}/filter.json
       deps:
+        - stages/__init__.py
+        - stages/cli.py
         - stages/filter.py
-        - pipeline/distributed.py
         - stages/pseudo_common.py
-        - pipeline/pseudolabel.py
+        - stages/common.py
+        - stages/config.py
+        - stages/prepare.py
+        - pipeline/__init__.py
+        - pipeline/atomic.py
+        - pipeline/distributed.py
+        - pipeline/errors.py
+        - pipeline/metrics.py
+        - pipeline/numerics.py
         - pipeline/pseudo_metrics.py
-        - pipeline/pseudo/visibility.py
-        - pipeline/pseudo/agreement.py
-        - pipeline/pseudo/mc.py
+        - pipeline/pseudolabel.py
         - pipeline/raster.py
         - pipeline/data
+        - pipeline/hulls
+        - pipeline/pseudo
+        - pipeline/synth
         - data/${key}/mc
         - data/prepared/train.parquet
       params:
@@ -165,17 +287,30 @@ stages:
     foreach: ${recursions}
     do:
       cmd: >-
-        ${launcher} -m stages.cli search -r ${key} --no-progress --mc data/${key}/mc --labels data/${key}/filtered
+        ${launcher} -m stages.cli search -r ${key} --no-progress --mc data/${key}/mc
+        --labels data/${key}/filtered --data data/prepared/train.parquet
         --out data/${key}/targets --metrics-out reports/${key}/search.json
       deps:
+        - stages/__init__.py
+        - stages/cli.py
         - stages/search.py
-        - pipeline/distributed.py
         - stages/pseudo_common.py
-        - pipeline/pseudolabel.py
+        - stages/common.py
+        - stages/config.py
+        - stages/prepare.py
+        - pipeline/__init__.py
+        - pipeline/atomic.py
+        - pipeline/distributed.py
+        - pipeline/errors.py
+        - pipeline/metrics.py
+        - pipeline/numerics.py
         - pipeline/pseudo_metrics.py
-        - pipeline/pseudo/search.py
+        - pipeline/pseudolabel.py
         - pipeline/raster.py
         - pipeline/data
+        - pipeline/hulls
+        - pipeline/pseudo
+        - pipeline/synth
         - data/${key}/mc
         - data/${key}/filtered
         - data/prepared/train.parquet
@@ -192,18 +327,37 @@ stages:
     foreach: ${recursions}
     do:
       cmd: >-
-        ${launcher} -m stages.cli train -r ${key} --no-progress --init models/${item.prev}/model.pt
-        --labels data/${key}/filtered --targets data/${key}/targets
-        --out models/${key}/model.pt --curve reports/${key}/train_log.csv
+        ${launcher} -m stages.cli train -r ${key} --no-progress --data data/prepared/train.parquet
+        --init models/${item.prev}/model.pt --labels data/${key}/filtered
+        --targets data/${key}/targets --out models/${key}/model.pt
+        --curve reports/${key}/train_log.csv
       deps:
+        - stages/__init__.py
+        - stages/cli.py
         - stages/train.py
-        - pipeline/distributed.py
         - stages/build.py
+        - stages/common.py
+        - stages/config.py
+        - stages/prepare.py
+        - pipeline/__init__.py
+        - pipeline/atomic.py
+        - pipeline/checkpoint.py
+        - pipeline/coords.py
+        - pipeline/distributed.py
         - pipeline/engine.py
-        - pipeline/trainset.py
-        - pipeline/losses.py
-        - pipeline/nets
+        - pipeline/errors.py
         - pipeline/geometry.py
+        - pipeline/losses.py
+        - pipeline/numerics.py
+        - pipeline/raster.py
+        - pipeline/trainset.py
+        - pipeline/data
+        - pipeline/hulls
+        - pipeline/nets
+        - pipeline/pseudo/__init__.py
+        - pipeline/pseudo/mc.py
+        - pipeline/pseudo/welch.py
+        - pipeline/synth
         - data/prepared/train.parquet
         - models/${item.prev}/model.pt
         - data/${key}/filtered
@@ -225,17 +379,44 @@ stages:
     do:
       cmd: >-
         python -m stages.cli evaluate -r ${key} --no-progress --model models/${key}/model.pt
+        --train-data data/prepared/train.parquet --test-data data/prepared/test.parquet
         --metrics-out reports/${key}/metrics.json
         --predictions-out data/${key}/predictions.parquet
       deps:
+        - stages/__init__.py
+        - stages/cli.py
         - stages/evaluate.py
-        - pipeline/evaluation.py
-        - pipeline/metrics.py
-        - pipeline/data/prepared.py
+        - stages/build.py
+        - stages/common.py
+        - stages/config.py
+        - stages/prepare.py
+        - pipeline/__init__.py
+        - pipeline/atomic.py
         - pipeline/checkpoint.py
         - pipeline/coords.py
+        - pipeline/distributed.py
         - pipeline/engine.py
+        - pipeline/errors.py
+        - pipeline/evaluation.py
+        - pipeline/geometry.py
+        - pipeline/losses.py
+        - pipeline/metrics.py
+        - pipeline/numerics.py
+        - pipeline/raster.py
+        - pipeline/trainset.py
+        - pipeline/data/__init__.py
+        - pipeline/data/parquet.py
+        - pipeline/data/pascal3d.py
+        - pipeline/data/png.py
+        - pipeline/data/prepared.py
+        - pipeline/data/split.py
+        - pipeline/data/synthetic.py
+        - pipeline/hulls
         - pipeline/nets
+        - pipeline/pseudo/__init__.py
+        - pipeline/pseudo/mc.py
+        - pipeline/pseudo/welch.py
+        - pipeline/synth
         - models/${key}/model.pt
         - data/prepared
       params:
@@ -255,11 +436,27 @@ stages:
     # Depends on the whole data/ directory, i.e. on every stage writing below it (every
     # recursion's mc/filtered/targets and each evaluate's predictions, which are written
     # together with reports/<rK>/metrics.json), whatever the number of recursions.
-    cmd: python -m stages.cli report --no-progress --out reports
+    cmd: python -m stages.cli report --no-progress --data-dir data --out reports
     deps:
+      - stages/__init__.py
+      - stages/cli.py
       - stages/report.py
+      - stages/pseudo_common.py
+      - stages/common.py
+      - stages/config.py
+      - stages/prepare.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
+      - pipeline/errors.py
+      - pipeline/evaluation.py
+      - pipeline/metrics.py
+      - pipeline/numerics.py
+      - pipeline/raster.py
       - pipeline/reporting.py
       - pipeline/viz.py
+      - pipeline/data
+      - pipeline/hulls
+      - pipeline/synth
       - data
     params:
       - data

@@ -5,7 +5,8 @@
 
 data:
   source: synthetic          # synthetic | pascal3d
-  hulls: synthetic           # built-in hull set name or a hull file path
+  hulls: pipeline/hulls/builtin/synthetic.yaml  # hull file: a dependency of prepare (dvc.yaml),
+                             # so a path; `pph` commands also take a built-in name (synthetic)
   categories: []             # empty: every category of the hull set
   image_size: 64
   n_train_per_category: 200
@@ -25,10 +26,13 @@ data:
     noise_std_range: [1.0, 5.0]    # Gaussian pixel noise, 0..255 levels
     blur_sigma_range: [0.35, 0.8]  # pixels
     visibility_tol: 1.0            # depth tolerance of the keypoint visibility test, pixels
-  pascal3d:
-    train_json: data/pascal3d/pascal3d_train.json
-    val_json: data/pascal3d/pascal3d_val.json
-    image_root: data/pascal3d/images
+  pascal3d:                  # source pascal3d: C3DPO's files (docs/pascal3d.md)
+    # dvc.yaml makes these paths dependencies of prepare, and DVC stops on a dependency that
+    # does not exist; the synthetic source reads none of them, so here they name data/README.md
+    # (profiles/pascal3d.yaml sets the default layout, data/pascal3d/...)
+    train_json: data/README.md
+    val_json: data/README.md
+    image_root: data/README.md
     bbox_enlarge: 1.1
     missing_images: stop     # stop | skip
 

@@ -27,20 +27,100 @@ GOAL_SHARE = 0.10
 
 def stage_commands(tmp: Path) -> list[tuple[str, list[str]]]:
     cli = [sys.executable, "-m", "stages.cli"]
+    data = ["--data", "data/prepared/train.parquet"]
     return [
-        ("infer", [*cli, "infer", "-r", "r1", "--no-progress", "--model", "models/r0/model.pt",
-                   "--out", str(tmp / "mc")]),
-        ("filter", [*cli, "filter", "-r", "r1", "--no-progress", "--mc", str(tmp / "mc"),
-                    "--out", str(tmp / "filtered"), "--metrics-out", str(tmp / "filter.json")]),
-        ("search", [*cli, "search", "-r", "r1", "--no-progress", "--mc", str(tmp / "mc"),
-                    "--labels", str(tmp / "filtered"), "--out", str(tmp / "targets"),
-                    "--metrics-out", str(tmp / "search.json")]),
-        ("train", [*cli, "train", "-r", "r1", "--no-progress", "--init", "models/r0/model.pt",
-                   "--labels", str(tmp / "filtered"), "--targets", str(tmp / "targets"),
-                   "--out", str(tmp / "model.pt"), "--curve", str(tmp / "curve.csv")]),
-        ("evaluate", [*cli, "evaluate", "-r", "r1", "--no-progress", "--model",
-                      str(tmp / "model.pt"), "--metrics-out", str(tmp / "metrics.json"),
-                      "--predictions-out", str(tmp / "predictions.parquet")]),
+        (
+            "infer",
+            [
+                *cli,
+                "infer",
+                "-r",
+                "r1",
+                "--no-progress",
+                "--model",
+                "models/r0/model.pt",
+                *data,
+                "--out",
+                str(tmp / "mc"),
+            ],
+        ),
+        (
+            "filter",
+            [
+                *cli,
+                "filter",
+                "-r",
+                "r1",
+                "--no-progress",
+                "--mc",
+                str(tmp / "mc"),
+                *data,
+                "--out",
+                str(tmp / "filtered"),
+                "--metrics-out",
+                str(tmp / "filter.json"),
+            ],
+        ),
+        (
+            "search",
+            [
+                *cli,
+                "search",
+                "-r",
+                "r1",
+                "--no-progress",
+                "--mc",
+                str(tmp / "mc"),
+                "--labels",
+                str(tmp / "filtered"),
+                *data,
+                "--out",
+                str(tmp / "targets"),
+                "--metrics-out",
+                str(tmp / "search.json"),
+            ],
+        ),
+        (
+            "train",
+            [
+                *cli,
+                "train",
+                "-r",
+                "r1",
+                "--no-progress",
+                *data,
+                "--init",
+                "models/r0/model.pt",
+                "--labels",
+                str(tmp / "filtered"),
+                "--targets",
+                str(tmp / "targets"),
+                "--out",
+                str(tmp / "model.pt"),
+                "--curve",
+                str(tmp / "curve.csv"),
+            ],
+        ),
+        (
+            "evaluate",
+            [
+                *cli,
+                "evaluate",
+                "-r",
+                "r1",
+                "--no-progress",
+                "--model",
+                str(tmp / "model.pt"),
+                "--train-data",
+                "data/prepared/train.parquet",
+                "--test-data",
+                "data/prepared/test.parquet",
+                "--metrics-out",
+                str(tmp / "metrics.json"),
+                "--predictions-out",
+                str(tmp / "predictions.parquet"),
+            ],
+        ),
     ]
 
 
@@ -54,9 +134,14 @@ def run(quick: bool = False) -> dict:
             subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
             times[name] = time.perf_counter() - t0
     total = sum(times.values())
-    return {"benchmark": "recursion", "stage_seconds": times, "total_seconds": total,
-            "search_share": times["search"] / total, "goal_share": GOAL_SHARE,
-            "goal_met": times["search"] / total <= GOAL_SHARE}
+    return {
+        "benchmark": "recursion",
+        "stage_seconds": times,
+        "total_seconds": total,
+        "search_share": times["search"] / total,
+        "goal_share": GOAL_SHARE,
+        "goal_met": times["search"] / total <= GOAL_SHARE,
+    }
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -65,8 +150,10 @@ def main(argv: list[str] | None = None) -> None:
     r = run(parser.parse_args(argv).quick)
     for name, t in r["stage_seconds"].items():
         print(f"  {name:9s} {t:8.1f} s")
-    print(f"  total     {r['total_seconds']:8.1f} s; search share {r['search_share']:.1%} "
-          f"(goal <= {GOAL_SHARE:.0%}: {'met' if r['goal_met'] else 'NOT met'})")
+    print(
+        f"  total     {r['total_seconds']:8.1f} s; search share {r['search_share']:.1%} "
+        f"(goal <= {GOAL_SHARE:.0%}: {'met' if r['goal_met'] else 'NOT met'})"
+    )
     REPORT.parent.mkdir(parents=True, exist_ok=True)
     REPORT.write_text(json.dumps(r, indent=2) + "\n")
 

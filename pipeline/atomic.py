@@ -4,6 +4,11 @@ A stage that fails or is killed mid-write leaves at most a ``.<name>.tmp-<pid>-*
 directory being replaced, ``.<name>.old-<pid>``) sibling, never a half-written artifact at the
 output path. Such leftovers are ignored by DVC (``.dvcignore``) and removed by the next write
 of the same path once their writer process is gone.
+
+Permissions are those ``open()`` and ``mkdir()`` would give the artifact itself: files
+``0o666``, directories ``0o777``, less the process umask (and as a default ACL allows), so a
+DVC cache or workspace shared by a group stays readable (and, with umask 002, writable) by it.
+``tempfile.mkstemp``/``mkdtemp`` would make every artifact private (0600 / 0700) instead.
 """
 
 from __future__ import annotations
@@ -12,12 +17,29 @@ import contextlib
 import glob
 import os
 import re
+import secrets
 import shutil
-import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
 _LEFTOVER = re.compile(r"\.(?P<name>.+)\.(?:tmp|old)-(?P<pid>\d+)(?:-.*)?")
+_TRIES = 100
+
+
+def _temp_sibling(path: Path, make_dir: bool) -> Path:
+    """Create a new ``.<name>.tmp-<pid>-<random>`` sibling of ``path``: an empty file (mode
+    0o666) or a directory (0o777), both less the umask, exactly as ``open``/``mkdir`` create."""
+    for _ in range(_TRIES):
+        tmp = path.parent / f".{path.name}.tmp-{os.getpid()}-{secrets.token_hex(4)}"
+        try:
+            if make_dir:
+                os.mkdir(tmp, 0o777)
+            else:
+                os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+        except FileExistsError:
+            continue
+        return tmp
+    raise FileExistsError(f"{path}: no free temporary name after {_TRIES} tries")
 
 
 def _fsync_dir(path: Path) -> None:
@@ -64,9 +86,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     remove_leftovers(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-{os.getpid()}-", dir=path.parent)
-    os.close(fd)
-    tmp_path = Path(tmp)
+    tmp_path = _temp_sibling(path, make_dir=False)
     try:
         yield tmp_path
         with open(tmp_path, "rb+") as fh:
@@ -84,7 +104,7 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     remove_leftovers(path)
-    tmp_path = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-{os.getpid()}-", dir=path.parent))
+    tmp_path = _temp_sibling(path, make_dir=True)
     try:
         yield tmp_path
         for child in tmp_path.rglob("*"):

@@ -4,8 +4,12 @@
 #   dvc exp run -S model.freeze_backbone=false -S data.labeled_fraction=1.0  (plus this profile)
 data:
   source: pascal3d
-  hulls: pascal3d            # pascal3d-fine: the supplement's aeroplane/bicycle ablation
+  hulls: pipeline/hulls/builtin/pascal3d.yaml  # pascal3d-fine.yaml: the supplement's ablation
   image_size: 224            # ImageNet ResNet input size; segmentation at 1/4 = 56 x 56
+  pascal3d:                  # dependencies of prepare (dvc.yaml); git-ignored, see docs/pascal3d.md
+    train_json: data/pascal3d/pascal3d_train.json
+    val_json: data/pascal3d/pascal3d_val.json
+    image_root: data/pascal3d/images
 model:
   backbone: resnet50
   backbone_weights: models/imagenet/resnet50.pth   # torchvision ImageNet state_dict, local

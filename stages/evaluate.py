@@ -65,18 +65,10 @@ def command(
     baseline: Annotated[
         bool, typer.Option(help="trivial baseline: per-category mean shapes")
     ] = False,
-    train_data: Annotated[Path, typer.Option(help="prepared train Parquet")] = Path(
-        "data/prepared/train.parquet"
-    ),
-    test_data: Annotated[Path, typer.Option(help="prepared test Parquet")] = Path(
-        "data/prepared/test.parquet"
-    ),
-    metrics_out: Annotated[Path, typer.Option(help="metrics JSON")] = Path(
-        "reports/r0/metrics.json"
-    ),
-    predictions_out: Annotated[Path, typer.Option(help="per-sample predictions Parquet")] = Path(
-        "data/r0/predictions.parquet"
-    ),
+    train_data: Annotated[Path, typer.Option(help="prepared train Parquet")] = ...,
+    test_data: Annotated[Path, typer.Option(help="prepared test Parquet")] = ...,
+    metrics_out: Annotated[Path, typer.Option(help="metrics JSON")] = ...,
+    predictions_out: Annotated[Path, typer.Option(help="per-sample predictions Parquet")] = ...,
     progress: Annotated[bool, typer.Option(help="progress bars")] = True,
 ) -> None:
     """Write ``metrics.json`` (test and unlabeled-train, every metric overall and per

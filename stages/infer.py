@@ -45,13 +45,9 @@ def command(
     recursion: RecursionOpt = "r1",
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
-    model: Annotated[Path, typer.Option(help="previous recursion's checkpoint")] = Path(
-        "models/r0/model.pt"
-    ),
-    data: Annotated[Path, typer.Option(help="prepared train Parquet")] = Path(
-        "data/prepared/train.parquet"
-    ),
-    out: Annotated[Path, typer.Option(help="output artifact directory")] = Path("data/r1/mc"),
+    model: Annotated[Path, typer.Option(help="previous recursion's checkpoint")] = ...,
+    data: Annotated[Path, typer.Option(help="prepared train Parquet")] = ...,
+    out: Annotated[Path, typer.Option(help="output artifact directory")] = ...,
     progress: Annotated[bool, typer.Option(help="progress bars")] = True,
     shard_index: ShardIndexOpt = None,
     shard_count: ShardCountOpt = None,

@@ -14,11 +14,33 @@ from stages.common import ParamsOpt, SetOpt, config_from, user_errors
 from stages.config import Config, DataSection, as_dict
 
 PREPARED_FILES = ("train.parquet", "test.parquet")
+# The params that name files prepare reads. dvc.yaml lists each (``${data.hulls}``, ...) as a
+# dependency of prepare, so editing the data re-runs it (tests/test_dvc_deps.py checks this).
+RAW_INPUT_PARAMS = (
+    "data.hulls",
+    "data.pascal3d.train_json",
+    "data.pascal3d.val_json",
+    "data.pascal3d.image_root",
+)
+# What params.yaml gives the PASCAL3D+ paths while the source is synthetic: DVC stops on a
+# dependency that does not exist, and this file always does (docs/pascal3d.md).
+NO_RAW_INPUT = "data/README.md"
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+
+
+def hull_file(name_or_path: str) -> str | Path:
+    """``data.hulls`` as :func:`load_hulls` takes it: a built-in name as is; a relative path
+    from the working directory or, when not found there, from the project root (where DVC runs
+    the stages), so params.yaml's ``pipeline/hulls/builtin/...`` works from any directory."""
+    path = Path(name_or_path)
+    if path.is_absolute() or path.exists() or not (PROJECT_ROOT / path).is_file():
+        return name_or_path
+    return PROJECT_ROOT / path
 
 
 def hulls_for(data: DataSection):
     """The hull set of the run, restricted to ``data.categories`` when given."""
-    hulls = load_hulls(data.hulls)
+    hulls = load_hulls(hull_file(data.hulls))
     if data.categories:
         unknown = [c for c in data.categories if c not in hulls.categories]
         if unknown:
@@ -45,7 +67,7 @@ def synth_config(cfg: Config):
 def command(
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
-    out: Annotated[Path, typer.Option(help="output directory")] = Path("data/prepared"),
+    out: Annotated[Path, typer.Option(help="output directory")] = ...,
 ) -> None:
     """Generate (synthetic) or convert (pascal3d) the dataset into the prepared schema."""
     from pipeline.data.prepared import write_prepared
@@ -77,6 +99,13 @@ def command(
         from pipeline.data.pascal3d import pascal3d_records
 
         p = d.pascal3d
+        for key in ("train_json", "val_json", "image_root"):
+            if getattr(p, key) == NO_RAW_INPUT:
+                raise UserError(
+                    f"{params}: data.pascal3d.{key} is {NO_RAW_INPUT}, params.yaml's stand-in "
+                    "while the source is synthetic; set the PASCAL3D+ paths (profiles/"
+                    "pascal3d.yaml has the default layout data/pascal3d/..., docs/pascal3d.md)"
+                )
         train = pascal3d_records(
             hulls,
             p.train_json,

@@ -97,8 +97,8 @@ def draw_keypoints_over(big: np.ndarray, keypoints: np.ndarray, scale: int) -> n
 def command(
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
-    reports: Annotated[Path, typer.Option("--out", help="reports directory")] = Path("reports"),
-    data_dir: Annotated[Path, typer.Option(help="data directory")] = Path("data"),
+    reports: Annotated[Path, typer.Option("--out", help="reports directory")] = ...,
+    data_dir: Annotated[Path, typer.Option(help="data directory")] = ...,
     progress: Annotated[bool, typer.Option(help="progress bars")] = True,
 ) -> None:
     """Summarise every recursion's metrics and pseudo-labels."""

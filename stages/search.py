@@ -63,17 +63,11 @@ def command(
     recursion: RecursionOpt = "r1",
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
-    mc: Annotated[Path, typer.Option(help="MC artifact directory")] = Path("data/r1/mc"),
-    labels: Annotated[Path, typer.Option(help="filtered artifact directory")] = Path(
-        "data/r1/filtered"
-    ),
-    data: Annotated[Path, typer.Option(help="prepared train Parquet")] = Path(
-        "data/prepared/train.parquet"
-    ),
-    out: Annotated[Path, typer.Option(help="output artifact directory")] = Path("data/r1/targets"),
-    metrics_out: Annotated[Path, typer.Option(help="metrics JSON")] = Path(
-        "reports/r1/search.json"
-    ),
+    mc: Annotated[Path, typer.Option(help="MC artifact directory")] = ...,
+    labels: Annotated[Path, typer.Option(help="filtered artifact directory")] = ...,
+    data: Annotated[Path, typer.Option(help="prepared train Parquet")] = ...,
+    out: Annotated[Path, typer.Option(help="output artifact directory")] = ...,
+    metrics_out: Annotated[Path, typer.Option(help="metrics JSON")] = ...,
     progress: Annotated[bool, typer.Option(help="progress bars")] = True,
     shard_index: ShardIndexOpt = None,
     shard_count: ShardCountOpt = None,

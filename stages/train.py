@@ -67,16 +67,12 @@ def command(
     recursion: RecursionOpt = "r0",
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
-    data: Annotated[Path, typer.Option(help="prepared train Parquet")] = Path(
-        "data/prepared/train.parquet"
-    ),
+    data: Annotated[Path, typer.Option(help="prepared train Parquet")] = ...,
     init: Annotated[Path | None, typer.Option(help="previous recursion's model (r > 0)")] = None,
     labels: Annotated[Path | None, typer.Option(help="filtered pseudo-labels dir (r > 0)")] = None,
     targets: Annotated[Path | None, typer.Option(help="searched 2D targets dir (r > 0)")] = None,
-    out: Annotated[Path, typer.Option(help="model checkpoint")] = Path("models/r0/model.pt"),
-    curve: Annotated[Path, typer.Option(help="training curve CSV")] = Path(
-        "reports/r0/train_log.csv"
-    ),
+    out: Annotated[Path, typer.Option(help="model checkpoint")] = ...,
+    curve: Annotated[Path, typer.Option(help="training curve CSV")] = ...,
     progress: Annotated[bool, typer.Option(help="progress bars")] = True,
 ) -> None:
     """Train one recursion's model and write its checkpoint and training curve."""

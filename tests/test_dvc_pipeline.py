@@ -3,21 +3,28 @@
 In a temporary copy of this working tree (a fresh git repository), `make repro PROFILE=tiny`'s
 command runs the whole DAG as a DVC experiment; then: `dvc status` is clean, every recursion's
 metrics are present with every key, `dvc repro --force` rewrites byte-identical artifacts
-(`dvc.lock` unchanged), and `dvc push` / `dvc pull` round-trip them into a fresh clone.
+(`dvc.lock` unchanged), `dvc push` / `dvc pull` round-trip them into a fresh clone, and editing
+a library module marks exactly the stages that import it, and what follows them, stale.
+
+A second copy runs `prepare` on a PASCAL3D+ fixture as a DVC experiment: the raw files are its
+dependencies (an edit marks it stale) and the experiment's commit holds none of them.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import fixtures_pascal3d as F
 import pytest
 
 from pipeline.evaluation import METRICS
+from pipeline.hulls import load_hulls
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -40,10 +47,9 @@ def git(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     return sh("git", "-c", "user.name=ci", "-c", "user.email=ci@localhost", *args, cwd=cwd)
 
 
-@pytest.fixture(scope="module")
-def repo(tmp_path_factory) -> Path:
-    """A fresh repository holding this working tree (tracked and untracked, not ignored)."""
-    dst = tmp_path_factory.mktemp("repro") / "repo"
+def snapshot(dst: Path) -> Path:
+    """A fresh git repository at ``dst`` holding this working tree (tracked and untracked files,
+    not ignored ones), committed, with a local DVC remote beside it."""
     files = subprocess.run(
         ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
         cwd=ROOT,
@@ -60,6 +66,34 @@ def repo(tmp_path_factory) -> Path:
     sh(sys.executable, "-m", "dvc", "remote", "add", "-d", "-f", "local", str(remote), cwd=dst)
     git("add", "-A", cwd=dst)
     git("commit", "-qm", "snapshot", cwd=dst)
+    return dst
+
+
+def dvc(*args: str, cwd: Path, timeout: int = 900) -> subprocess.CompletedProcess:
+    return sh(sys.executable, "-m", "dvc", *args, cwd=cwd, timeout=timeout)
+
+
+def stale_stages(repo: Path, *targets: str) -> set[str]:
+    """The stages (of ``targets``, default all) that `dvc status` reports changed."""
+    return set(json.loads(dvc("status", "--json", *targets, cwd=repo).stdout))
+
+
+def downstream(repo: Path, stages: set[str]) -> set[str]:
+    """``stages`` and every stage after them in the DAG (`dvc dag --dot --full`)."""
+    edges = re.findall(r'"([^"]+)" -> "([^"]+)"', dvc("dag", "--dot", "--full", cwd=repo).stdout)
+    out, todo = set(), list(stages)
+    while todo:
+        s = todo.pop()
+        if s not in out:
+            out.add(s)
+            todo += [b for a, b in edges if a == s]
+    return out
+
+
+@pytest.fixture(scope="module")
+def repo(tmp_path_factory) -> Path:
+    """This working tree in a fresh repository, after the tiny profile's `dvc exp run`."""
+    dst = snapshot(tmp_path_factory.mktemp("repro") / "repo")
     sh(sys.executable, "-m", "stages.profile", "tiny", cwd=dst, timeout=1200)
     return dst
 
@@ -80,6 +114,44 @@ def test_status_clean_and_metrics_complete(repo):
     summary = (repo / "reports" / "summary.md").read_text()
     assert "| r3 |" in summary and "MPJPE" in summary
     assert (repo / "reports" / "galleries" / "r1.png").is_file()
+
+
+RECURSIONS = ("r1", "r2", "r3")  # params.yaml's, which the tiny profile keeps
+
+
+def _at(*names: str) -> set[str]:
+    return {f"{n}@{r}" for n in names for r in RECURSIONS}
+
+
+@pytest.mark.parametrize(
+    "module, direct, stale",
+    [
+        # imported by pipeline/pseudolabel.py, hence by filter too; never by training (the lazy
+        # pipeline/pseudo/__init__.py), so train_r0 and what only follows it stay clean
+        (
+            "pipeline/pseudo/search.py",
+            _at("filter", "search"),
+            _at("filter", "search", "train", "evaluate") | {"infer@r2", "infer@r3", "report"},
+        ),
+        (
+            "pipeline/evaluation.py",
+            {"baseline", "evaluate_r0", "report"} | _at("evaluate"),
+            {"baseline", "evaluate_r0", "report"} | _at("evaluate"),
+        ),
+    ],
+)
+def test_editing_a_module_marks_its_stages_and_what_follows_stale(repo, module, direct, stale):
+    path = repo / module
+    original = path.read_bytes()
+    try:
+        path.write_bytes(original + b"\n# an edit\n")
+        changed = stale_stages(repo)
+    finally:
+        path.write_bytes(original)
+    assert changed == direct  # the stages whose deps cover the module, and no other
+    assert downstream(repo, changed) == stale
+    assert not {"prepare", "train_r0", "infer@r1"} & downstream(repo, changed)
+    assert stale_stages(repo) == set()  # restored: clean again for the other tests
 
 
 def test_forced_rerun_is_byte_identical(repo):
@@ -105,3 +177,70 @@ def test_push_pull_roundtrip(repo, tmp_path):
         "models/r3/model.pt",
     ):
         assert (clone / rel).read_bytes() == (repo / rel).read_bytes(), rel
+
+
+# ---------------------------------------------------------------------------------------------
+# PASCAL3D+: the raw data are dependencies of prepare, and never in git
+
+P3D = "data/pascal3d"
+P3D_SETS = (
+    "data.source=pascal3d",
+    "data.hulls=hulls/mine.yaml",  # a user's hull file (a copy of the built-in pascal3d)
+    f"data.pascal3d.train_json={P3D}/pascal3d_train.json",
+    f"data.pascal3d.val_json={P3D}/pascal3d_val.json",
+    f"data.pascal3d.image_root={P3D}/images",
+    "data.categories=[car,chair,diningtable]",
+    "data.image_size=32",
+)
+
+
+@pytest.fixture(scope="module")
+def p3d_repo(tmp_path_factory) -> Path:
+    """A copy of the tree with a small PASCAL3D+ fixture at the documented place, after
+    `dvc exp run -n p3d prepare` on it (the data themselves are never added to git)."""
+    dst = snapshot(tmp_path_factory.mktemp("p3d") / "repo")
+    F.small_dataset(dst / P3D, load_hulls("pascal3d"))
+    (dst / "hulls").mkdir()
+    shutil.copy(ROOT / "pipeline/hulls/builtin/pascal3d.yaml", dst / "hulls/mine.yaml")
+    git("add", "hulls/mine.yaml", cwd=dst)
+    git("commit", "-qm", "my hull file", cwd=dst)
+    argv = ["exp", "run", "-n", "p3d"]
+    for s in P3D_SETS:
+        argv += ["-S", s]
+    dvc(*argv, "prepare", cwd=dst, timeout=600)
+    return dst
+
+
+def test_exp_run_commits_no_raw_data_to_git(p3d_repo):
+    refs = git("for-each-ref", "--format=%(refname)", "refs/exps", cwd=p3d_repo).stdout.split()
+    ref = [r for r in refs if r.endswith("/p3d")]
+    assert len(ref) == 1, refs
+    files = git("ls-tree", "-r", "--name-only", ref[0], cwd=p3d_repo).stdout.split()
+    assert "dvc.lock" in files and "hulls/mine.yaml" in files
+    assert not [f for f in files if f.startswith(P3D + "/")], files
+    lock = git("show", f"{ref[0]}:dvc.lock", cwd=p3d_repo).stdout
+    for dep in ("pascal3d_train.json", "pascal3d_val.json", "images"):
+        assert f"path: {P3D}/{dep}" in lock  # tracked by DVC, as a dependency
+    assert "path: hulls/mine.yaml" in lock
+    assert (p3d_repo / "data/prepared/train.parquet").is_file()
+
+
+@pytest.mark.parametrize(
+    "raw", [f"{P3D}/pascal3d_val.json", f"{P3D}/images/train/car_00.png", "hulls/mine.yaml"]
+)
+def test_editing_raw_data_marks_prepare_stale(p3d_repo, raw):
+    assert stale_stages(p3d_repo, "prepare") == set()  # only prepare ran in this copy
+    path = p3d_repo / raw
+    original = path.read_bytes()
+    try:
+        path.write_bytes(original + (b"\n" if raw.endswith((".json", ".yaml")) else b"\0"))
+        status = json.loads(dvc("status", "--json", "prepare", cwd=p3d_repo).stdout)
+        dry = dvc("repro", "--dry", "prepare", cwd=p3d_repo).stdout
+    finally:
+        path.write_bytes(original)
+    assert set(status) == {"prepare"}, status
+    changed = status["prepare"][0]["changed deps"]
+    assert set(changed.values()) == {"modified"}
+    assert [p for p in changed if raw.startswith(p)], changed  # the file, or the image root
+    assert "Running stage 'prepare'" in dry and "didn't change" not in dry
+    assert stale_stages(p3d_repo, "prepare") == set()

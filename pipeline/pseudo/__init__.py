@@ -17,23 +17,37 @@ Modules, in pipeline order:
 * :mod:`~pipeline.pseudo.search`: 2D pseudo-targets by exploration-exploitation (eqs. 6-8).
 """
 
-from pipeline.pseudo.agreement import UNCERTAIN, PseudoLabels, make_pseudo_labels
-from pipeline.pseudo.mc import MCResult, mc_certainty
-from pipeline.pseudo.search import SearchResult, draw_noise, search_pseudo_targets, sigma_to_px
-from pipeline.pseudo.visibility import VisibilityResult, estimate_visibility
-from pipeline.pseudo.welch import welch_t_test
+# The names below load their module on first use (PEP 562), not on ``import pipeline.pseudo``:
+# importing one submodule (``pipeline.pseudo.mc`` for MC dropout in training) runs this file, and
+# an eager import of every submodule would tie each stage's DVC code dependencies to all of them
+# (tests/test_dvc_deps.py follows the imports of each stage).
+_EXPORTS = {
+    "UNCERTAIN": "agreement",
+    "PseudoLabels": "agreement",
+    "make_pseudo_labels": "agreement",
+    "MCResult": "mc",
+    "mc_certainty": "mc",
+    "SearchResult": "search",
+    "draw_noise": "search",
+    "search_pseudo_targets": "search",
+    "sigma_to_px": "search",
+    "VisibilityResult": "visibility",
+    "estimate_visibility": "visibility",
+    "welch_t_test": "welch",
+}
 
-__all__ = [
-    "UNCERTAIN",
-    "MCResult",
-    "PseudoLabels",
-    "SearchResult",
-    "VisibilityResult",
-    "draw_noise",
-    "estimate_visibility",
-    "make_pseudo_labels",
-    "mc_certainty",
-    "search_pseudo_targets",
-    "sigma_to_px",
-    "welch_t_test",
-]
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_EXPORTS})
