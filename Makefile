@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 PROFILE ?= default
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test repro bench lint clean-venv
+.PHONY: setup test repro check-repro bench lint clean-venv
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -27,6 +27,12 @@ test: $(STAMP)
 repro: $(STAMP)
 	PATH=$(abspath $(BIN)):$$PATH $(BIN)/python -m stages.profile $(PROFILE)
 	PATH=$(abspath $(BIN)):$$PATH $(BIN)/dvc push -q
+
+# `make check-repro`: `make repro`, then fail unless every committed metric figure and every
+# dvc.lock output hash came out the same, printing what moved (`pph reproduce`; CI runs it
+# from a clean clone). Elsewhere (a GPU, another architecture): `pph reproduce --tolerance 2`.
+check-repro: repro
+	PATH=$(abspath $(BIN)):$$PATH $(BIN)/python -m stages.cli reproduce
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.run_all

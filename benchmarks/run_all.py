@@ -11,7 +11,14 @@ import importlib
 import json
 from pathlib import Path
 
-BENCHES = ("bench_raster", "bench_synth", "bench_welch", "bench_search", "bench_infer")
+BENCHES = (
+    "bench_raster",
+    "bench_synth",
+    "bench_welch",
+    "bench_search",
+    "bench_infer",
+    "bench_numerics",
+)
 OUT = Path(__file__).resolve().parents[1] / "reports" / "bench"
 
 

@@ -1,7 +1,8 @@
 """The ``pph`` command: one sub-command per DVC stage, plus tools (hulls, show, labels).
 
 Stage modules import torch, numba and friends; to keep each DVC stage's start-up short only
-the module of the sub-command being run is imported (all of them for ``--help``).
+the module of the sub-command being run is imported (all of them for ``--help``). Before that,
+the CPU numerics are pinned (:mod:`pipeline.numerics`; ``PPH_NUMERICS=native`` lifts it).
 """
 
 from __future__ import annotations
@@ -9,10 +10,26 @@ from __future__ import annotations
 import importlib
 import sys
 
-import typer
+from pipeline.numerics import pin_cpu_numerics
 
-COMMANDS = ("hulls", "prepare", "show", "train", "evaluate", "infer", "filter", "search",
-            "report", "labels", "benchmark")
+pin_cpu_numerics()  # before any stage module loads torch, numpy, OpenCV or numba
+
+import typer  # noqa: E402
+
+COMMANDS = (
+    "hulls",
+    "prepare",
+    "show",
+    "train",
+    "evaluate",
+    "infer",
+    "filter",
+    "search",
+    "report",
+    "labels",
+    "benchmark",
+    "reproduce",
+)
 
 app = typer.Typer(
     help="Piecewise Planar Hulls: semi-supervised 3D shape and pose, as a DVC pipeline.",

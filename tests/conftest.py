@@ -8,7 +8,14 @@ synthetic dataset, with this checkout on ``PYTHONPATH`` and every network connec
 copy inputs into its own directory and re-run a stage with the same command line.
 """
 
+# ruff: noqa: E402  (the pin below must run before the imports that load numpy and torch)
 from __future__ import annotations
+
+from pipeline.numerics import pin_cpu_numerics
+
+# The test process runs the kernels the stage processes run (stages.cli pins them), so results
+# computed in-process compare with a stage's bytes; before torch/numpy load.
+pin_cpu_numerics()
 
 import os
 import subprocess
@@ -25,30 +32,82 @@ PARAMS = ROOT / "params.yaml"
 # 40 train samples (10 labeled), 20 test samples, 32 x 32 images; 4 epochs so that a killed
 # training run has epochs left to resume; one torch thread (robust timing on shared cores).
 TINY_SETS = (
-    "data.n_train_per_category=8", "data.n_test_per_category=4", "data.labeled_fraction=0.25",
-    "data.image_size=32", "train.epochs=4", "train.batch_size=8", "infer.n_dropout=4",
-    "search.n_candidates=4", "train.num_threads=1",
+    "data.n_train_per_category=8",
+    "data.n_test_per_category=4",
+    "data.labeled_fraction=0.25",
+    "data.image_size=32",
+    "train.epochs=4",
+    "train.batch_size=8",
+    "infer.n_dropout=4",
+    "search.n_candidates=4",
+    "train.num_threads=1",
 )
 
 PREPARED = "data/prepared/train.parquet"
 STAGE_ARGS = {  # stage -> arguments, paths relative to the run directory (as in dvc.yaml)
     "prepare": ("--out", "data/prepared"),
-    "train": ("-r", "r0", "--no-progress", "--data", PREPARED, "--out", "models/r0/model.pt",
-              "--curve", "reports/r0/train_log.csv"),
-    "infer": ("-r", "r1", "--no-progress", "--model", "models/r0/model.pt", "--data", PREPARED,
-              "--out", "data/r1/mc"),
-    "filter": ("-r", "r1", "--no-progress", "--mc", "data/r1/mc", "--data", PREPARED,
-               "--out", "data/r1/filtered", "--metrics-out", "reports/r1/filter.json"),
-    "search": ("-r", "r1", "--no-progress", "--mc", "data/r1/mc", "--labels", "data/r1/filtered",
-               "--data", PREPARED, "--out", "data/r1/targets",
-               "--metrics-out", "reports/r1/search.json"),
+    "train": (
+        "-r",
+        "r0",
+        "--no-progress",
+        "--data",
+        PREPARED,
+        "--out",
+        "models/r0/model.pt",
+        "--curve",
+        "reports/r0/train_log.csv",
+    ),
+    "infer": (
+        "-r",
+        "r1",
+        "--no-progress",
+        "--model",
+        "models/r0/model.pt",
+        "--data",
+        PREPARED,
+        "--out",
+        "data/r1/mc",
+    ),
+    "filter": (
+        "-r",
+        "r1",
+        "--no-progress",
+        "--mc",
+        "data/r1/mc",
+        "--data",
+        PREPARED,
+        "--out",
+        "data/r1/filtered",
+        "--metrics-out",
+        "reports/r1/filter.json",
+    ),
+    "search": (
+        "-r",
+        "r1",
+        "--no-progress",
+        "--mc",
+        "data/r1/mc",
+        "--labels",
+        "data/r1/filtered",
+        "--data",
+        PREPARED,
+        "--out",
+        "data/r1/targets",
+        "--metrics-out",
+        "reports/r1/search.json",
+    ),
 }
-STAGE_OUT = {"prepare": "data/prepared", "train": "models/r0/model.pt", "infer": "data/r1/mc",
-             "filter": "data/r1/filtered", "search": "data/r1/targets"}
+STAGE_OUT = {
+    "prepare": "data/prepared",
+    "train": "models/r0/model.pt",
+    "infer": "data/r1/mc",
+    "filter": "data/r1/filtered",
+    "search": "data/r1/targets",
+}
 
 # Loaded by every stage process of the fixture: refuses DNS and inet connections, and logs the
 # process so that a test can check the block was in force.
-OFFLINE_SITECUSTOMIZE = '''
+OFFLINE_SITECUSTOMIZE = """
 import os, socket, sys
 
 def _refuse(*args, **kwargs):
@@ -70,11 +129,12 @@ socket.socket.connect, socket.socket.connect_ex = connect, connect_ex
 socket.getaddrinfo = socket.gethostbyname = socket.gethostbyname_ex = _refuse
 with open(os.environ["PPH_OFFLINE_LOG"], "a") as _log:
     _log.write(" ".join(sys.orig_argv[1:4]) + "\\n")  # e.g. "-m stages.cli prepare"
-'''
+"""
 
 
-def stage_argv(stage: str, *args: str, sets: tuple[str, ...] = TINY_SETS,
-               params: Path | str = PARAMS) -> list[str]:
+def stage_argv(
+    stage: str, *args: str, sets: tuple[str, ...] = TINY_SETS, params: Path | str = PARAMS
+) -> list[str]:
     """``python -m stages.cli STAGE --params P --set ... ARGS`` (``args`` after the options)."""
     argv = [sys.executable, "-m", "stages.cli", stage, "--params", str(params)]
     for s in sets:
@@ -93,18 +153,30 @@ class TinyPipeline:
     args = STAGE_ARGS
     out = STAGE_OUT
 
-    def argv(self, stage: str, *args: str, sets: tuple[str, ...] = TINY_SETS,
-             params: Path | str = PARAMS) -> list[str]:
+    def argv(
+        self, stage: str, *args: str, sets: tuple[str, ...] = TINY_SETS, params: Path | str = PARAMS
+    ) -> list[str]:
         """The stage's command line (``args`` default to ``STAGE_ARGS[stage]``)."""
         return stage_argv(stage, *(args or STAGE_ARGS[stage]), sets=sets, params=params)
 
-    def run(self, stage: str, *args: str, cwd: Path | None = None,
-            sets: tuple[str, ...] = TINY_SETS, params: Path | str = PARAMS,
-            timeout: float = 300) -> subprocess.CompletedProcess:
+    def run(
+        self,
+        stage: str,
+        *args: str,
+        cwd: Path | None = None,
+        sets: tuple[str, ...] = TINY_SETS,
+        params: Path | str = PARAMS,
+        timeout: float = 300,
+    ) -> subprocess.CompletedProcess:
         """Run a stage to completion in ``cwd`` (default: the fixture's run directory)."""
-        return subprocess.run(self.argv(stage, *args, sets=sets, params=params),
-                              cwd=cwd or self.root, env=self.env, capture_output=True,
-                              text=True, timeout=timeout)
+        return subprocess.run(
+            self.argv(stage, *args, sets=sets, params=params),
+            cwd=cwd or self.root,
+            env=self.env,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+        )
 
 
 @pytest.fixture(scope="session")
@@ -114,8 +186,7 @@ def tiny_pipeline(tmp_path_factory) -> TinyPipeline:
     offline.mkdir()
     (offline / "sitecustomize.py").write_text(OFFLINE_SITECUSTOMIZE)
     log = base / "offline.log"
-    env = {**os.environ, "PYTHONPATH": f"{offline}{os.pathsep}{ROOT}",
-           "PPH_OFFLINE_LOG": str(log)}
+    env = {**os.environ, "PYTHONPATH": f"{offline}{os.pathsep}{ROOT}", "PPH_OFFLINE_LOG": str(log)}
     root = base / "run"
     root.mkdir()
     pipe = TinyPipeline(root, env, log)

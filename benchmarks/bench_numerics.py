@@ -1,0 +1,206 @@
+"""Pinned CPU numerics (``pipeline.numerics``): what the pin costs, and that it holds.
+
+Runs the real ``train`` stage (``python -m stages.cli train -r r0``) on a small prepared set
+with the committed ``params.yaml``'s model and batch (image size, steps and sample counts are
+this benchmark's own), in subprocesses:
+
+* **cost**: seconds per training step, pinned (``PPH_NUMERICS=avx2``, the default) and lifted
+  (``PPH_NUMERICS=native``), interleaved repeats; a step's time is the difference between a
+  run of ``LONG`` and of ``SHORT`` steps over their difference, so start-up does not count.
+* **bytes**: the SHA-256 of the trained checkpoint when the stage runs pinned, lifted, lifted
+  with each of torch's capabilities this CPU offers, and pinned with a shell that asks for
+  other kernels (the pin must win); with ``--emulate CPU`` (``qemu-x86_64 -cpu CPU``, e.g.
+  ``Haswell-v4`` or ``EPYC-Rome``: a CPU without AVX-512) also pinned on the emulated CPU.
+
+Writes ``reports/bench/numerics.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+REPORT = ROOT / "reports" / "bench" / "numerics.json"
+PARAMS = ROOT / "params.yaml"
+
+DATA_SETS = (
+    "data.n_train_per_category=16",
+    "data.n_test_per_category=2",
+    "data.labeled_fraction=0.5",
+)
+SHORT, LONG = 2, 12  # training steps of the two timed runs
+CAPABILITIES = ("default", "avx2", "avx512")  # ATEN_CPU_CAPABILITY values torch knows
+
+
+def _cli(*args: str, sets: tuple[str, ...]) -> list[str]:
+    argv = [sys.executable, "-m", "stages.cli", *args, "--params", str(PARAMS)]
+    for s in sets:
+        argv += ["--set", s]
+    return argv
+
+
+def _env(mode: str, extra: dict[str, str] | None = None) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k != "PPH_NUMERICS"}
+    env.update({"PPH_NUMERICS": mode, "PYTHONPATH": str(ROOT), **(extra or {})})
+    return env
+
+
+def prepare(tmp: Path, image_size: int) -> Path:
+    sets = (*DATA_SETS, f"data.image_size={image_size}")
+    tmp.mkdir(parents=True, exist_ok=True)
+    subprocess.run(
+        _cli("prepare", "--out", str(tmp / "prepared"), sets=sets),
+        cwd=tmp,
+        env=_env("avx2"),
+        check=True,
+        capture_output=True,
+    )
+    return tmp / "prepared" / "train.parquet"
+
+
+def train(
+    tmp: Path,
+    data: Path,
+    tag: str,
+    steps: int,
+    image_size: int,
+    batch: int | None,
+    env: dict[str, str],
+    wrapper: tuple[str, ...] = (),
+) -> tuple[float, str]:
+    """Seconds and checkpoint SHA-256 of one ``train -r r0`` run of ``steps`` steps."""
+    sets = (
+        *DATA_SETS,
+        f"data.image_size={image_size}",
+        "train.epochs=1",
+        f"train.steps_per_epoch={steps}",
+    )
+    if batch is not None:
+        sets += (f"train.batch_size={batch}",)
+    out = tmp / tag / "model.pt"
+    shutil.rmtree(tmp / ".pph-resume", ignore_errors=True)
+    cmd = [
+        *wrapper,
+        *_cli(
+            "train",
+            "-r",
+            "r0",
+            "--no-progress",
+            "--data",
+            str(data),
+            "--out",
+            str(out),
+            "--curve",
+            str(tmp / tag / "log.csv"),
+            sets=sets,
+        ),
+    ]
+    t0 = time.perf_counter()
+    res = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True)
+    seconds = time.perf_counter() - t0
+    if res.returncode != 0:
+        raise SystemExit(f"bench_numerics: {tag} failed:\n{res.stderr[-2000:]}")
+    return seconds, hashlib.sha256(out.read_bytes()).hexdigest()
+
+
+def cost(tmp: Path, data: Path, repeats: int) -> dict:
+    per_step: dict[str, list[float]] = {"avx2": [], "native": []}
+    for _ in range(repeats):
+        for mode in per_step:
+            short, _ = train(tmp, data, f"t-{mode}", SHORT, 64, None, _env(mode))
+            long_, _ = train(tmp, data, f"t-{mode}", LONG, 64, None, _env(mode))
+            per_step[mode].append((long_ - short) / (LONG - SHORT))
+    med = {m: statistics.median(v) for m, v in per_step.items()}
+    return {
+        "seconds_per_step": per_step,
+        "median_seconds_per_step": med,
+        "slowdown": med["avx2"] / med["native"],
+    }
+
+
+def digests(tmp: Path, data: Path, emulate: str | None) -> dict[str, str]:
+    """Checkpoint hash of a 2-step run (small images, batch 4) in each setting."""
+
+    def run(tag: str, mode: str, extra: dict[str, str] | None = None, wrapper=()) -> str:
+        return train(tmp, data, tag, 2, 32, 4, _env(mode, extra), wrapper)[1]
+
+    out = {"pinned": run("pinned", "avx2")}
+    out["native"] = run("native", "native")
+    for cap in CAPABILITIES:
+        out[f"native, ATEN_CPU_CAPABILITY={cap}"] = run(
+            f"cap-{cap}", "native", {"ATEN_CPU_CAPABILITY": cap}
+        )
+    shell = {"ATEN_CPU_CAPABILITY": "avx512", "MKL_CBWR": "AUTO", "ONEDNN_MAX_CPU_ISA": "ALL"}
+    out["pinned, shell asks for AVX-512"] = run("pinned-shell", "avx2", shell)
+    if emulate:
+        qemu = shutil.which("qemu-x86_64")
+        if qemu is None:
+            raise SystemExit(
+                "bench_numerics: --emulate needs qemu-x86_64 (apt-get install qemu-user)"
+            )
+        out[f"pinned, emulated {emulate}"] = run(
+            "emulated", "avx2", wrapper=(qemu, "-cpu", emulate)
+        )
+        out[f"native, emulated {emulate}"] = run(
+            "emulated-native", "native", wrapper=(qemu, "-cpu", emulate)
+        )
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="one timing repeat")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--emulate", metavar="CPU", help="also run pinned under qemu -cpu CPU")
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory() as name:
+        tmp = Path(name)
+        small = prepare(tmp / "s32", 32)
+        hashes = digests(tmp, small, args.emulate)
+        data = prepare(tmp / "s64", 64)
+        timing = cost(tmp, data, 1 if args.quick else args.repeats)
+    import torch
+
+    result = {
+        "benchmark": "numerics",
+        "cpu": _cpu_name(),
+        "torch_native_capability": torch.backends.cpu.get_cpu_capability(),
+        "digests": hashes,
+        "pinned_matches": sorted(k for k, v in hashes.items() if v == hashes["pinned"]),
+        **timing,
+    }
+    print(f"  CPU: {result['cpu']} (torch native capability {result['torch_native_capability']})")
+    for key, value in hashes.items():
+        same = "= pinned" if value == hashes["pinned"] else ""
+        print(f"  {key:42s} {value[:16]} {same}")
+    med = timing["median_seconds_per_step"]
+    print(
+        f"  train step: pinned {med['avx2'] * 1e3:.1f} ms, native {med['native'] * 1e3:.1f} ms"
+        f" ({timing['slowdown']:.2f}x)"
+    )
+    REPORT.parent.mkdir(parents=True, exist_ok=True)
+    REPORT.write_text(json.dumps(result, indent=2) + "\n")
+
+
+def _cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown"
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,100 @@
+"""The CPU-numerics pin (``pipeline.numerics``): every stage process runs AVX2 kernels.
+
+In-process: the switches and the mode variable. In subprocesses started as the stages are
+(``stages.cli`` imported first): torch's dispatch, oneDNN's JIT and numpy's SIMD dispatch
+really run at AVX2 even when the shell asks for AVX-512, and ``PPH_NUMERICS=native`` lifts it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pipeline.numerics import AVX2_ENV, MODE_VAR, numerics_mode, pin_cpu_numerics
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cpu_flags() -> set[str]:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                return set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return set()
+
+
+needs_avx2 = pytest.mark.skipif("avx2" not in _cpu_flags(), reason="CPU without AVX2")
+
+PROBE = """
+import json, os, sys
+sys.argv = ["pph", "hulls"]
+import stages.cli  # noqa: F401  (pins, as `python -m stages.cli` does)
+import numpy, torch
+from numpy._core._multiarray_umath import __cpu_features__ as npf
+x = torch.randn(2, 3, 9, 9, requires_grad=True)
+torch.nn.functional.conv2d(x, torch.randn(4, 3, 3, 3)).sum().backward()
+print(json.dumps({"torch": torch.backends.cpu.get_cpu_capability(),
+                  "numpy_x86_v4": bool(npf.get("X86_V4")),
+                  "env": {k: os.environ.get(k) for k in %r}}))
+"""
+
+
+def _probe(env_extra: dict[str, str]) -> tuple[dict, str]:
+    env = {k: v for k, v in os.environ.items() if k not in AVX2_ENV and k != MODE_VAR}
+    env.update({"PYTHONPATH": str(ROOT), "ONEDNN_VERBOSE": "1", **env_extra})
+    res = subprocess.run(
+        [sys.executable, "-c", PROBE % (list(AVX2_ENV),)],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert res.returncode == 0, res.stderr[-2000:]
+    lines = res.stdout.strip().splitlines()
+    return json.loads(lines[-1]), res.stdout
+
+
+def test_pin_sets_every_switch_and_overrides_the_shell():
+    env = {"ATEN_CPU_CAPABILITY": "avx512", "HOME": "/x"}
+    applied = pin_cpu_numerics(env)
+    assert applied == AVX2_ENV
+    assert env["ATEN_CPU_CAPABILITY"] == "avx2" and env["HOME"] == "/x"
+    assert all(env[k] == v for k, v in AVX2_ENV.items())
+
+
+def test_native_lifts_the_pin_and_bad_modes_are_refused():
+    env = {MODE_VAR: "native", "ATEN_CPU_CAPABILITY": "avx512"}
+    assert pin_cpu_numerics(env) == {}
+    assert env["ATEN_CPU_CAPABILITY"] == "avx512"
+    assert numerics_mode({}) == "avx2" and numerics_mode({MODE_VAR: " AVX2 "}) == "avx2"
+    with pytest.raises(ValueError, match="PPH_NUMERICS='fast': expected one of avx2, native"):
+        numerics_mode({MODE_VAR: "fast"})
+
+
+@needs_avx2
+def test_stage_processes_run_avx2_kernels_whatever_the_shell_asks():
+    shell = {"ATEN_CPU_CAPABILITY": "avx512", "ONEDNN_MAX_CPU_ISA": "ALL", "MKL_CBWR": "AUTO"}
+    info, out = _probe(shell)
+    assert info["torch"] == "AVX2"
+    assert info["numpy_x86_v4"] is False
+    assert info["env"] == AVX2_ENV
+    isa = [line for line in out.splitlines() if "onednn_verbose" in line and "isa:" in line]
+    assert isa and all("AVX2" in line and "512" not in line for line in isa), isa
+    convs = [line for line in out.splitlines() if ",convolution," in line and "exec" in line]
+    assert convs and all("avx512" not in line for line in convs)
+
+
+@needs_avx2
+def test_native_mode_keeps_the_machines_own_kernels():
+    native, _ = _probe({MODE_VAR: "native"})
+    assert native["env"]["ATEN_CPU_CAPABILITY"] is None
+    if "avx512f" in _cpu_flags() and "avx512bw" in _cpu_flags():
+        assert native["torch"] == "AVX512"

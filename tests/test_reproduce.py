@@ -1,0 +1,149 @@
+"""``pph reproduce``: exact comparison with the committed results, and the tolerance check."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from pipeline.reproduce import (
+    Moved,
+    flatten,
+    moved_figures,
+    moved_outputs,
+    outside_tolerance,
+    seed_sigmas,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _metrics(mpjpe: float, l2: float, car: float = 1.0) -> dict:
+    return {
+        "test": {
+            "mpjpe": {"mean": mpjpe, "per_category": {"car": car}},
+            "l2_all": {"mean": l2, "per_category": {"car": car}},
+            "n_samples": 3,
+        }
+    }
+
+
+def test_flatten_and_moved_figures_name_every_changed_leaf():
+    old = {"a": {"b": 1.0, "c": [1, 2]}, "d": "x"}
+    assert list(flatten(old)) == [("a.b", 1.0), ("a.c[0]", 1), ("a.c[1]", 2), ("d", "x")]
+    new = {"a": {"b": 1.5, "c": [1, 2, 3]}, "d": "x"}
+    moved = moved_figures("m.json", old, new)
+    assert moved == [Moved("m.json:a.b", 1.0, 1.5), Moved("m.json:a.c[2]", None, 3)]
+    assert moved[0].delta == 0.5 and "+0.5" in moved[0].describe()
+    assert moved_figures("m.json", old, old) == []
+    assert moved_figures("m", {"x": float("nan")}, {"x": float("nan")}) == []
+
+
+def test_moved_outputs_compares_lock_hashes_per_stage():
+    lock = {"stages": {"a": {"outs": [{"path": "o1", "md5": "1"}, {"path": "o2", "md5": "2"}]}}}
+    new = {"stages": {"a": {"outs": [{"path": "o1", "md5": "1"}, {"path": "o2", "md5": "9"}]}}}
+    assert moved_outputs(lock, lock) == []
+    assert moved_outputs(lock, new) == [Moved("dvc.lock:a/o2", "2", "9")]
+
+
+def test_outside_tolerance_uses_r0_and_final_sigmas():
+    sig = seed_sigmas(
+        {
+            "mpjpe": {"r0_std": 1.0, "final_std": 0.5},
+            "runs": ["x"],
+            "l2_all": {"r0_std": 2.0, "final_std": 1.0},
+        }
+    )
+    assert sig == {"mpjpe": {"r0": 1.0, "final": 0.5}, "l2_all": {"r0": 2.0, "final": 1.0}}
+    committed = {"r0": _metrics(10.0, 8.0), "r1": _metrics(9.0, 7.0)}
+    new = {"r0": _metrics(11.9, 8.0), "r1": _metrics(10.1, 7.0)}
+    outside, compared = outside_tolerance(committed, new, sig, 2.0)
+    assert compared == 4
+    assert [(o.recursion, o.metric) for o in outside] == [("r1", "mpjpe")]  # 2.2 sigma
+    with pytest.raises(ValueError, match="> 0"):
+        outside_tolerance(committed, new, sig, 0.0)
+    with pytest.raises(KeyError, match="r1"):
+        outside_tolerance(committed, {"r0": new["r0"]}, sig, 2.0)
+
+
+def _sh(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "DVC_NO_ANALYTICS": "1"}
+    return subprocess.run(list(args), cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture
+def committed_repo(tmp_path: Path) -> Path:
+    """A git repository with a dvc.lock, two recursions' metrics and the benchmark spread."""
+    repo = tmp_path / "repo"
+    (repo / "reports" / "r0").mkdir(parents=True)
+    (repo / "reports" / "r1").mkdir()
+    (repo / "reports" / "r0" / "metrics.json").write_text(json.dumps(_metrics(16.0, 12.0)))
+    (repo / "reports" / "r1" / "metrics.json").write_text(json.dumps(_metrics(15.0, 11.0)))
+    (repo / "reports" / "benchmark.json").write_text(
+        json.dumps(
+            {
+                "spread": {
+                    "mpjpe": {"r0_std": 0.9, "final_std": 1.1},
+                    "l2_all": {"r0_std": 0.6, "final_std": 0.9},
+                }
+            }
+        )
+    )
+    lock = {
+        "schema": "2.0",
+        "stages": {
+            f"evaluate_{r}": {
+                "cmd": "x",
+                "outs": [{"path": f"reports/{r}/metrics.json", "md5": r, "size": 1}],
+            }
+            for r in ("r0", "r1")
+        },
+    }
+    (repo / "dvc.lock").write_text(yaml.safe_dump(lock))
+    for cmd in (
+        ("init", "-q"),
+        ("add", "-A"),
+        ("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "results"),
+    ):
+        assert _sh("git", *cmd, cwd=repo).returncode == 0
+    return repo
+
+
+def _reproduce(repo: Path, *args: str) -> subprocess.CompletedProcess:
+    return _sh(sys.executable, "-m", "stages.cli", "reproduce", *args, cwd=repo)
+
+
+def test_reproduce_passes_on_committed_results(committed_repo):
+    res = _reproduce(committed_repo)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "reproduced: 2 committed result files" in res.stdout
+
+
+def test_reproduce_fails_when_a_committed_metric_is_edited_by_hand(committed_repo):
+    path = committed_repo / "reports" / "r1" / "metrics.json"
+    path.write_text(json.dumps(_metrics(15.25, 11.0)))
+    res = _reproduce(committed_repo)
+    assert res.returncode == 1
+    assert "reports/r1/metrics.json:test.mpjpe.mean: 15 -> 15.25 (+0.25" in res.stdout
+    # within 2 seed sigmas (final std 1.1) but not within 0.1
+    assert _reproduce(committed_repo, "--tolerance", "2").returncode == 0
+    res = _reproduce(committed_repo, "--tolerance", "0.1")
+    assert res.returncode == 1 and "r1 test mpjpe: 15 -> 15.25" in res.stdout
+
+
+def test_reproduce_names_a_moved_output_hash_and_a_missing_file(committed_repo):
+    lock = yaml.safe_load((committed_repo / "dvc.lock").read_text())
+    lock["stages"]["evaluate_r0"]["outs"][0]["md5"] = "other"
+    (committed_repo / "dvc.lock").write_text(yaml.safe_dump(lock))
+    (committed_repo / "reports" / "r1" / "metrics.json").unlink()
+    res = _reproduce(committed_repo)
+    assert res.returncode == 1
+    assert "dvc.lock:evaluate_r0/reports/r0/metrics.json: 'r0' -> 'other'" in res.stdout
+    assert "reports/r1/metrics.json: 'present' -> 'missing'" in res.stdout
+    res = _reproduce(committed_repo, "--tolerance", "2")
+    assert res.returncode == 2 and "reports/r1/metrics.json: missing" in res.stderr
