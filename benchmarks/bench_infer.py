@@ -3,8 +3,9 @@
 The paper's MC step needs N_D stochastic segmentations per unlabeled image. Running the whole
 network N_D times repeats the backbone, transformer and lifter for nothing; ``mc_predict``
 runs them once and repeats only T_S, with the N_D passes batched in one tensor. Both sides are
-timed in one run on the same images and model (default profile's network, 64 x 64, N_D = 50,
-2 threads: the default profile's setting). Goal: at least 5x faster.
+timed in one run on the same images and model (the committed ``params.yaml``'s network, image
+size, N_D and batch, 2 threads; not the workspace's file, which ``dvc exp run`` rewrites).
+Goal: at least 5x faster.
 
 Run as ``python -m benchmarks.bench_infer [--quick]``; writes ``reports/bench/infer.json``.
 """
@@ -13,18 +14,20 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from benchmarks.settings import committed_params, environment
 from pipeline.engine import mc_predict
 from pipeline.hulls import load_hulls
 from pipeline.nets import build_model
 from stages.build import build_model_args
 from stages.config import load_config
+from stages.prepare import hull_file
 
 ROOT = Path(__file__).resolve().parents[1]
 REPORT = ROOT / "reports" / "bench" / "infer.json"
@@ -46,8 +49,10 @@ def full_passes(model, images: np.ndarray, class_mask: np.ndarray, n_dropout: in
 
 def run(quick: bool = False) -> dict:
     torch.set_num_threads(2)
-    cfg = load_config(ROOT / "params.yaml")
-    hulls = load_hulls(cfg.data.hulls)
+    with tempfile.TemporaryDirectory() as tmp:
+        params, source = committed_params(Path(tmp))
+        cfg = load_config(params)
+    hulls = load_hulls(hull_file(cfg.data.hulls))
     torch.manual_seed(0)
     model = build_model(build_model_args(cfg, hulls))
     n_images = 8 if quick else 32
@@ -67,7 +72,14 @@ def run(quick: bool = False) -> dict:
     t_full = time.perf_counter() - t0
     return {
         "benchmark": "infer",
-        "machine": platform.processor() or platform.machine(),
+        **environment(),
+        "settings": {
+            "params": source,
+            "n_dropout": n_dropout,
+            "alpha": cfg.infer.alpha,
+            "batch_size": cfg.infer.batch_size,
+            "image_size": cfg.data.image_size,
+        },
         "threads": torch.get_num_threads(),
         "images": n_images,
         "n_dropout": n_dropout,

@@ -1,8 +1,8 @@
 """Pinned CPU numerics (``pipeline.numerics``): what the pin costs, and that it holds.
 
 Runs the real ``train`` stage (``python -m stages.cli train -r r0``) on a small prepared set
-with the committed ``params.yaml``'s model and batch (image size, steps and sample counts are
-this benchmark's own), in subprocesses:
+with the committed ``params.yaml``'s model and batch (``HEAD:params.yaml``, not the
+workspace's; image size, steps and sample counts are this benchmark's own), in subprocesses:
 
 * **cost**: seconds per training step, pinned (``PPH_NUMERICS=avx2``, the default) and lifted
   (``PPH_NUMERICS=native``), interleaved repeats; a step's time is the difference between a
@@ -29,9 +29,12 @@ import tempfile
 import time
 from pathlib import Path
 
+from benchmarks.settings import committed_params
+from pipeline.numerics import AVX2_ENV
+
 ROOT = Path(__file__).resolve().parents[1]
 REPORT = ROOT / "reports" / "bench" / "numerics.json"
-PARAMS = ROOT / "params.yaml"
+PARAMS = ROOT / "params.yaml"  # replaced by the committed file in main()
 
 DATA_SETS = (
     "data.n_train_per_category=16",
@@ -50,7 +53,8 @@ def _cli(*args: str, sets: tuple[str, ...]) -> list[str]:
 
 
 def _env(mode: str, extra: dict[str, str] | None = None) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if k != "PPH_NUMERICS"}
+    # without the pin this (pinned) process put in its own environment: the child decides
+    env = {k: v for k, v in os.environ.items() if k != "PPH_NUMERICS" and k not in AVX2_ENV}
     env.update({"PPH_NUMERICS": mode, "PYTHONPATH": str(ROOT), **(extra or {})})
     return env
 
@@ -163,18 +167,26 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--emulate", metavar="CPU", help="also run pinned under qemu -cpu CPU")
     args = parser.parse_args(argv)
+    global PARAMS
     with tempfile.TemporaryDirectory() as name:
         tmp = Path(name)
+        PARAMS, source = committed_params(tmp / "settings")
         small = prepare(tmp / "s32", 32)
         hashes = digests(tmp, small, args.emulate)
         data = prepare(tmp / "s64", 64)
         timing = cost(tmp, data, 1 if args.quick else args.repeats)
-    import torch
-
+    native_capability = subprocess.run(
+        [sys.executable, "-c", "import torch; print(torch.backends.cpu.get_cpu_capability())"],
+        env=_env("native"),
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
     result = {
         "benchmark": "numerics",
+        "settings": {"params": source, "steps": [SHORT, LONG], "data": list(DATA_SETS)},
         "cpu": _cpu_name(),
-        "torch_native_capability": torch.backends.cpu.get_cpu_capability(),
+        "torch_native_capability": native_capability,
         "digests": hashes,
         "pinned_matches": sorted(k for k, v in hashes.items() if v == hashes["pinned"]),
         **timing,

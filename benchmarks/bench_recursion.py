@@ -20,12 +20,19 @@ import tempfile
 import time
 from pathlib import Path
 
+from benchmarks.settings import SkipBenchmark, committed_params, environment
+
 ROOT = Path(__file__).resolve().parents[1]
 REPORT = ROOT / "reports" / "bench" / "recursion.json"
 GOAL_SHARE = 0.10
 
 
-def stage_commands(tmp: Path) -> list[tuple[str, list[str]]]:
+def stage_commands(tmp: Path, params: Path) -> list[tuple[str, list[str]]]:
+    """Recursion r1's stage commands as dvc.yaml spells them, reading ``params``."""
+    return [(name, [*cmd, "--params", str(params)]) for name, cmd in _commands(tmp)]
+
+
+def _commands(tmp: Path) -> list[tuple[str, list[str]]]:
     cli = [sys.executable, "-m", "stages.cli"]
     data = ["--data", "data/prepared/train.parquet"]
     return [
@@ -126,16 +133,19 @@ def stage_commands(tmp: Path) -> list[tuple[str, list[str]]]:
 
 def run(quick: bool = False) -> dict:
     if not (ROOT / "models" / "r0" / "model.pt").is_file():
-        raise SystemExit("bench_recursion: run `make repro` first (needs models/r0/model.pt)")
+        raise SkipBenchmark("bench_recursion: run `make repro` first (needs models/r0/model.pt)")
     times = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for name, cmd in stage_commands(Path(tmp)):
+        params, source = committed_params(Path(tmp) / "settings")
+        for name, cmd in stage_commands(Path(tmp), params):
             t0 = time.perf_counter()
             subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
             times[name] = time.perf_counter() - t0
     total = sum(times.values())
     return {
         "benchmark": "recursion",
+        **environment(),
+        "settings": {"params": source, "recursion": "r1"},
         "stage_seconds": times,
         "total_seconds": total,
         "search_share": times["search"] / total,

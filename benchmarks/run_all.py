@@ -11,6 +11,8 @@ import importlib
 import json
 from pathlib import Path
 
+from benchmarks.settings import SkipBenchmark
+
 BENCHES = (
     "bench_raster",
     "bench_synth",
@@ -18,6 +20,7 @@ BENCHES = (
     "bench_search",
     "bench_infer",
     "bench_numerics",
+    "bench_recursion",
 )
 OUT = Path(__file__).resolve().parents[1] / "reports" / "bench"
 
@@ -30,7 +33,11 @@ def main(argv: list[str] | None = None) -> None:
     for name in BENCHES:
         print(f"\n== {name} ==", flush=True)
         module = importlib.import_module(f"benchmarks.{name}")
-        module.main(["--quick"] if args.quick else [])
+        try:
+            module.main(["--quick"] if args.quick else [])
+        except SkipBenchmark as skip:
+            print(f"skipped: {skip}")
+            continue
         path = OUT / f"{name.removeprefix('bench_')}.json"
         if path.is_file():
             results[name] = json.loads(path.read_text())

@@ -54,14 +54,15 @@ def pin_cpu_numerics(environ: MutableMapping[str, str] | None = None) -> dict[st
 
     Values already in the environment are overridden (the pin belongs to the stage, not to the
     shell). Returns the variables set (empty when lifted). Call it before torch, numpy, OpenCV
-    or numba is imported; when pinning ``os.environ`` after one of them was, it warns, since
-    that library keeps the kernels it chose.
+    or numba is imported; when it changes ``os.environ`` after one of them was, it warns, since
+    that library keeps the kernels it chose (pinning again what is pinned is silent).
     """
     env = os.environ if environ is None else environ
     if numerics_mode(env) == "native":
         return {}
+    changed = any(env.get(key) != value for key, value in AVX2_ENV.items())
     env.update(AVX2_ENV)
-    if environ is None:
+    if environ is None and changed:
         loaded = [name for name in _READ_AT_LOAD if name in sys.modules]
         if loaded:
             warnings.warn(

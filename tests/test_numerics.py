@@ -98,3 +98,14 @@ def test_native_mode_keeps_the_machines_own_kernels():
     assert native["env"]["ATEN_CPU_CAPABILITY"] is None
     if "avx512f" in _cpu_flags() and "avx512bw" in _cpu_flags():
         assert native["torch"] == "AVX512"
+
+
+def test_pinning_after_torch_loaded_warns_only_when_it_changes_something(monkeypatch, recwarn):
+    import torch  # noqa: F401  (loaded: its kernels are chosen)
+
+    pin_cpu_numerics()  # conftest pinned this process already: nothing changes
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
+    monkeypatch.setenv("ATEN_CPU_CAPABILITY", "avx512")
+    with pytest.warns(RuntimeWarning, match="already imported"):
+        pin_cpu_numerics()
+    assert os.environ["ATEN_CPU_CAPABILITY"] == "avx2"
