@@ -29,6 +29,7 @@ COMMANDS = (
     "labels",
     "benchmark",
     "reproduce",
+    "predict",
 )
 
 app = typer.Typer(

@@ -1,0 +1,220 @@
+"""``pipeline.predict`` and ``pph predict`` on the tiny synthetic run of ``tiny_pipeline``."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from pipeline.coords import points3d_to_pixels, to_pixels
+from pipeline.data.prepared import load_prepared
+from pipeline.engine import predict as engine_predict
+from pipeline.predict import PredictionResult, load_model, read_image, window_for
+from pipeline.trainset import class_masks
+
+N = 4
+
+
+@pytest.fixture(scope="module")
+def tiny(tiny_pipeline):
+    model = load_model(tiny_pipeline.root / "models/r0/model.pt")
+    data = load_prepared(tiny_pipeline.root / "data/prepared/test.parquet", model.hulls)
+    data = data.subset(np.arange(0, len(data), max(1, len(data) // N))[:N])
+    ref = engine_predict(model.net, data.images, class_masks(data, model.hulls), 8, progress=False)
+    return tiny_pipeline, model, data, ref
+
+
+def _ref_px(model, data, ref, i: int) -> np.ndarray:
+    sl = model.hulls.keypoint_slice(data.categories[i])
+    return to_pixels(ref.keypoints_2d[i, sl], model.image_size)
+
+
+def _write(path: Path, rgb: np.ndarray) -> Path:
+    img = rgb[..., ::-1] if rgb.ndim == 3 and rgb.shape[2] == 3 else rgb
+    if rgb.ndim == 3 and rgb.shape[2] == 4:
+        img = cv2.cvtColor(rgb, cv2.COLOR_RGBA2BGRA)
+    assert cv2.imwrite(str(path), np.ascontiguousarray(img))
+    return path
+
+
+def test_model_knows_its_hulls_and_size(tiny):
+    _, model, data, _ = tiny
+    assert model.image_size == data.images.shape[1] == 32
+    assert set(data.categories) <= set(model.categories)
+    assert model.hulls.num_keypoints == model.net.args.num_keypoints
+
+
+def test_api_matches_evaluation_path(tiny):
+    _, model, data, ref = tiny
+    res = model.predict(list(data.images), data.categories)
+    assert isinstance(res, PredictionResult) and len(res) == len(data)
+    for i, cat in enumerate(data.categories):
+        kz = model.hulls[cat].num_keypoints
+        np.testing.assert_allclose(res.keypoints_2d[i], _ref_px(model, data, ref, i), atol=1e-4)
+        assert res.keypoints_3d[i].shape == res.canonical_3d[i].shape == (kz, 3)
+        assert res.visibility[i].shape == (kz,) and res.visibility[i].dtype == bool
+        np.testing.assert_array_equal(res.segmentation[i], ref.segmentation[i])
+        assert res.windows[i].scale == 1.0
+        # pph evaluate's 3D: the 2D estimate with the lifted depth; and the lifter's own output
+        sl = model.hulls.keypoint_slice(cat)
+        both = np.concatenate([ref.keypoints_2d, ref.keypoints_3d[..., 2:]], axis=-1)
+        expect3 = points3d_to_pixels(both, model.image_size)[i, sl]
+        np.testing.assert_allclose(res.keypoints_3d[i], expect3, atol=1e-4)
+        lifted = points3d_to_pixels(ref.keypoints_3d, model.image_size)[i, sl]
+        np.testing.assert_allclose(res.keypoints_3d_lifted[i], lifted, atol=1e-4)
+
+
+def test_png_and_jpeg_files(tiny, tmp_path):
+    _, model, data, ref = tiny
+    png = [_write(tmp_path / f"s{i}.png", im) for i, im in enumerate(data.images)]
+    jpg = [_write(tmp_path / f"s{i}.jpg", im) for i, im in enumerate(data.images)]
+    images = [read_image(p) for p in png]
+    for a, b in zip(images, data.images, strict=True):
+        np.testing.assert_array_equal(a, b)
+    res = model.predict(images, data.categories)
+    for i in range(len(data)):
+        np.testing.assert_allclose(res.keypoints_2d[i], _ref_px(model, data, ref, i), atol=1e-4)
+    jres = model.predict([read_image(p) for p in jpg], data.categories)
+    for i in range(len(data)):
+        assert jres.keypoints_2d[i].shape == res.keypoints_2d[i].shape
+        assert np.all(np.isfinite(jres.keypoints_2d[i]))
+
+
+def test_box_crop_maps_back_to_source_pixels(tiny):
+    """A 2x nearest upscale placed in a 70 x 90 canvas, cropped by its box (no enlargement):
+    the network sees the prepared image exactly; keypoints come back in canvas pixels."""
+    _, model, data, ref = tiny
+    x0, y0 = 13, 3
+    canvases, boxes = [], []
+    for im in data.images:
+        big = cv2.resize(im, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)
+        canvas = np.full((70, 90, 3), 17, np.uint8)
+        canvas[y0 : y0 + 64, x0 : x0 + 64] = big
+        canvases.append(canvas)
+        boxes.append((x0, y0, x0 + 64, y0 + 64))
+    res = model.predict(canvases, data.categories, boxes, enlarge=1.0)
+    for i in range(len(data)):
+        expect = (_ref_px(model, data, ref, i) + 0.5) * 2 - 0.5 + (x0, y0)
+        np.testing.assert_allclose(res.keypoints_2d[i], expect, atol=1e-3)
+        seg_big = cv2.resize(ref.segmentation[i], None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)
+        assert res.segmentation[i].shape == (70, 90)
+        np.testing.assert_array_equal(res.segmentation[i][y0 : y0 + 64, x0 : x0 + 64], seg_big)
+        assert not res.segmentation[i][:, :x0].any()
+
+
+def test_odd_size_whole_image(tiny):
+    _, model, data, _ = tiny
+    odd = cv2.resize(data.images[0], (77, 50), interpolation=cv2.INTER_LINEAR)  # W 77, H 50
+    res = model.predict([odd], data.categories[0])
+    win = res.windows[0]
+    assert (win.x0, win.y0, win.side) == window_for(odd.shape, 32, None, 1.0)[:3]
+    assert (win.x0, win.y0, win.side) == (0, -13, 77)
+    np.testing.assert_allclose(
+        res.keypoints_2d[0], (res.keypoints_2d_network[0] + 0.5) * 77 / 32 - 0.5 + (0, -13)
+    )
+    assert res.segmentation[0].shape == (50, 77)
+    assert res.image_shapes[0] == (50, 77)
+
+
+def test_grayscale_and_rgba_files(tiny, tmp_path):
+    _, model, data, _ = tiny
+    rgb = data.images[0]
+    gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    rgba = np.dstack([rgb, np.full(rgb.shape[:2], 128, np.uint8)])
+    g = read_image(_write(tmp_path / "g.png", gray))
+    a = read_image(_write(tmp_path / "a.png", rgba))
+    assert g.shape == a.shape == rgb.shape and g.dtype == a.dtype == np.uint8
+    np.testing.assert_array_equal(g[..., 0], gray)
+    np.testing.assert_array_equal(a, rgb)
+    res_a = model.predict([rgba], data.categories[0])  # in-memory RGBA and grey arrays too
+    res = model.predict([rgb], data.categories[0])
+    np.testing.assert_allclose(res_a.keypoints_2d[0], res.keypoints_2d[0])
+    assert model.predict([gray], data.categories[0]).keypoints_2d[0].shape[1] == 2
+
+
+def _cli(pipe, tmp_path: Path, *args: str) -> subprocess.CompletedProcess:
+    argv = [
+        sys.executable,
+        "-m",
+        "stages.cli",
+        "predict",
+        *args,
+        "--model",
+        str(pipe.root / "models/r0/model.pt"),
+        "--no-progress",
+    ]
+    return subprocess.run(
+        argv, cwd=tmp_path, env=pipe.env, capture_output=True, text=True, timeout=120
+    )
+
+
+def test_cli_skip_and_stop(tiny, tmp_path):
+    pipe, model, data, ref = tiny
+    cat = data.categories[0]
+    src = tmp_path / "in"
+    src.mkdir()
+    _write(src / "a.png", data.images[0])
+    _write(src / "b_gray.png", cv2.cvtColor(data.images[0], cv2.COLOR_RGB2GRAY))
+    _write(src / "c_rgba.png", np.dstack([data.images[0], np.full((32, 32), 9, np.uint8)]))
+    (src / "d_bad.png").write_bytes(b"not an image at all")
+    missing = tmp_path / "missing.jpg"
+    out = tmp_path / "out"
+
+    stop = _cli(
+        pipe, tmp_path, str(src), str(missing), "--category", cat, "--out", str(out), "--no-figures"
+    )
+    assert stop.returncode == 2, stop.stderr
+    lines = [ln for ln in stop.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "d_bad.png" in lines[0] and "Traceback" not in stop.stderr
+    assert not (out / "predictions.parquet").exists()
+
+    skip = _cli(
+        pipe,
+        tmp_path,
+        str(src),
+        str(missing),
+        "--category",
+        cat,
+        "--out",
+        str(out),
+        "--on-error",
+        "skip",
+    )
+    assert skip.returncode == 0, skip.stderr
+    skipped = [ln for ln in skip.stderr.splitlines() if ln.startswith("skipped:")]
+    assert len(skipped) == 2 and "d_bad.png" in skipped[0] and "missing.jpg" in skipped[1]
+    assert "Traceback" not in skip.stderr
+    table = pq.read_table(out / "predictions.parquet").to_pydict()
+    assert [Path(s).name for s in table["source"]] == ["a.png", "b_gray.png", "c_rgba.png"]
+    kz = model.hulls[cat].num_keypoints
+    kp = np.asarray(table["keypoints_2d"][0], np.float64).reshape(kz, 2)
+    np.testing.assert_allclose(kp, _ref_px(model, data, ref, 0), atol=1e-4)
+    np.testing.assert_allclose(np.asarray(table["keypoints_2d"][2]).reshape(kz, 2), kp, atol=1e-4)
+    seg = cv2.imdecode(np.frombuffer(table["segmentation_png"][0], np.uint8), cv2.IMREAD_UNCHANGED)
+    np.testing.assert_array_equal(seg, ref.segmentation[0])
+    rec = json.loads((out / "a.json").read_text())
+    assert rec["category"] == cat and len(rec["keypoints_3d"]) == kz
+    for stem in ("a", "b_gray", "c_rgba"):
+        assert cv2.imread(str(out / f"{stem}.png")) is not None
+
+    missing_only = _cli(pipe, tmp_path, str(missing), "--category", cat, "--out", str(out))
+    assert missing_only.returncode == 2
+    assert missing_only.stderr.strip().splitlines() == [f"error: {missing}: file not found"]
+
+    bad_cat = _cli(pipe, tmp_path, str(src / "a.png"), "--category", "nope", "--out", str(out))
+    assert bad_cat.returncode == 2 and "nope" in bad_cat.stderr
+    assert "Traceback" not in bad_cat.stderr
+
+
+def test_mc_certainty(tiny):
+    _, model, data, _ = tiny
+    res = model.predict(list(data.images[:2]), data.categories[:2], mc=3)
+    assert res.certain is not None and res.p_value is not None
+    assert res.certain[0].shape == res.segmentation[0].shape == (32, 32)
+    assert res.certain[0].dtype == bool
