@@ -27,7 +27,6 @@ from pipeline.hulls import load_hulls
 from pipeline.nets import build_model
 from stages.build import build_model_args
 from stages.config import load_config
-from stages.prepare import hull_file
 
 ROOT = Path(__file__).resolve().parents[1]
 REPORT = ROOT / "reports" / "bench" / "infer.json"
@@ -52,7 +51,7 @@ def run(quick: bool = False) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         params, source = committed_params(Path(tmp))
         cfg = load_config(params)
-    hulls = load_hulls(hull_file(cfg.data.hulls))
+    hulls = load_hulls(cfg.data.hulls)
     torch.manual_seed(0)
     model = build_model(build_model_args(cfg, hulls))
     n_images = 8 if quick else 32

@@ -29,12 +29,11 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchmarks.settings import committed_params
+from benchmarks.settings import committed_params, cpu_name
 from pipeline.numerics import AVX2_ENV
 
 ROOT = Path(__file__).resolve().parents[1]
 REPORT = ROOT / "reports" / "bench" / "numerics.json"
-PARAMS = ROOT / "params.yaml"  # replaced by the committed file in main()
 
 DATA_SETS = (
     "data.n_train_per_category=16",
@@ -42,11 +41,12 @@ DATA_SETS = (
     "data.labeled_fraction=0.5",
 )
 SHORT, LONG = 2, 12  # training steps of the two timed runs
+SETTINGS = Path("settings") / "params.yaml"  # the committed params, under the run's temp dir
 CAPABILITIES = ("default", "avx2", "avx512")  # ATEN_CPU_CAPABILITY values torch knows
 
 
-def _cli(*args: str, sets: tuple[str, ...]) -> list[str]:
-    argv = [sys.executable, "-m", "stages.cli", *args, "--params", str(PARAMS)]
+def _cli(*args: str, params: Path, sets: tuple[str, ...]) -> list[str]:
+    argv = [sys.executable, "-m", "stages.cli", *args, "--params", str(params)]
     for s in sets:
         argv += ["--set", s]
     return argv
@@ -59,11 +59,11 @@ def _env(mode: str, extra: dict[str, str] | None = None) -> dict[str, str]:
     return env
 
 
-def prepare(tmp: Path, image_size: int) -> Path:
+def prepare(tmp: Path, params: Path, image_size: int) -> Path:
     sets = (*DATA_SETS, f"data.image_size={image_size}")
     tmp.mkdir(parents=True, exist_ok=True)
     subprocess.run(
-        _cli("prepare", "--out", str(tmp / "prepared"), sets=sets),
+        _cli("prepare", "--out", str(tmp / "prepared"), params=params, sets=sets),
         cwd=tmp,
         env=_env("avx2"),
         check=True,
@@ -106,6 +106,7 @@ def train(
             str(out),
             "--curve",
             str(tmp / tag / "log.csv"),
+            params=tmp / SETTINGS,
             sets=sets,
         ),
     ]
@@ -167,13 +168,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--emulate", metavar="CPU", help="also run pinned under qemu -cpu CPU")
     args = parser.parse_args(argv)
-    global PARAMS
     with tempfile.TemporaryDirectory() as name:
         tmp = Path(name)
-        PARAMS, source = committed_params(tmp / "settings")
-        small = prepare(tmp / "s32", 32)
+        params, source = committed_params((tmp / SETTINGS).parent)
+        small = prepare(tmp / "s32", params, 32)
         hashes = digests(tmp, small, args.emulate)
-        data = prepare(tmp / "s64", 64)
+        data = prepare(tmp / "s64", params, 64)
         timing = cost(tmp, data, 1 if args.quick else args.repeats)
     native_capability = subprocess.run(
         [sys.executable, "-c", "import torch; print(torch.backends.cpu.get_cpu_capability())"],
@@ -185,7 +185,7 @@ def main(argv: list[str] | None = None) -> None:
     result = {
         "benchmark": "numerics",
         "settings": {"params": source, "steps": [SHORT, LONG], "data": list(DATA_SETS)},
-        "cpu": _cpu_name(),
+        "cpu": cpu_name(),
         "torch_native_capability": native_capability,
         "digests": hashes,
         "pinned_matches": sorted(k for k, v in hashes.items() if v == hashes["pinned"]),
@@ -202,16 +202,6 @@ def main(argv: list[str] | None = None) -> None:
     )
     REPORT.parent.mkdir(parents=True, exist_ok=True)
     REPORT.write_text(json.dumps(result, indent=2) + "\n")
-
-
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown"
 
 
 if __name__ == "__main__":

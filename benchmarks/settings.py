@@ -41,6 +41,17 @@ def committed_params(dest_dir: Path) -> tuple[Path, str]:
     return path, "workspace params.yaml (no git checkout)"
 
 
+def cpu_name() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), else what :mod:`platform` knows."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def environment() -> dict:
     """Library versions, the CPU and the numerics mode of this process, for a benchmark's JSON."""
     import cv2
@@ -49,14 +60,6 @@ def environment() -> dict:
     import scipy
     import torch
 
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
     return {
         "versions": {
             "python": platform.python_version(),
@@ -66,7 +69,7 @@ def environment() -> dict:
             "opencv": cv2.__version__,
             "torch": torch.__version__,
         },
-        "machine": cpu,
+        "machine": cpu_name(),
         "numerics": os.environ.get("PPH_NUMERICS", "avx2"),
         "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "torch_threads": torch.get_num_threads(),

@@ -73,14 +73,3 @@ def pin_cpu_numerics(environ: MutableMapping[str, str] | None = None) -> dict[st
             )
     return dict(AVX2_ENV)
 
-
-def effective_numerics() -> dict[str, str]:
-    """What this process runs with: mode, torch's CPU capability, threads (imports torch)."""
-    import torch
-
-    return {
-        "mode": numerics_mode(),
-        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
-        "torch_threads": str(torch.get_num_threads()),
-        **{k: os.environ.get(k, "") for k in AVX2_ENV},
-    }

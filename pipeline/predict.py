@@ -61,7 +61,6 @@ __all__ = [
     "window_for",
 ]
 
-PROJECT_ROOT = Path(__file__).resolve().parents[1]
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
 
 
@@ -79,44 +78,31 @@ def read_image(path: str | Path) -> np.ndarray:
         raise DataError(f"{path}: cannot read ({exc.strerror or type(exc).__name__})") from None
     level = cv2.utils.logging.getLogLevel()
     cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
-    try:
-        img = cv2.imdecode(raw, cv2.IMREAD_UNCHANGED) if raw.size else None
+    try:  # IMREAD_COLOR: grey, RGBA and 16-bit files come out as 8-bit BGR
+        img = cv2.imdecode(raw, cv2.IMREAD_COLOR) if raw.size else None
     except cv2.error:
         img = None
     finally:
         cv2.utils.logging.setLogLevel(level)
     if img is None or img.size == 0:
         raise DataError(f"{path}: not a readable image (corrupt or not an image file)")
-    return to_rgb(img, str(path))
-
-
-def to_rgb(img: np.ndarray, where: str = "image") -> np.ndarray:
-    """OpenCV-decoded ``(H, W)``, ``(H, W, 1|3|4)`` (BGR order) of any depth -> RGB uint8."""
-    if img.dtype == np.uint16:
-        img = (img.astype(np.float64) / 257.0 + 0.5).astype(np.uint8)
-    elif img.dtype != np.uint8:
-        f = img.astype(np.float64)
-        hi = float(np.nanmax(f)) if f.size else 1.0
-        img = np.clip(np.nan_to_num(f) * (255.0 / hi if hi > 1.0 else 255.0), 0, 255).astype(
-            np.uint8
-        )
-    if img.ndim == 3 and img.shape[2] == 1:
-        img = img[..., 0]
-    if img.ndim == 2:
-        return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
-    if img.ndim == 3 and img.shape[2] == 3:
-        return np.ascontiguousarray(img[..., ::-1])
-    if img.ndim == 3 and img.shape[2] == 4:
-        return cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
-    raise DataError(f"{where}: unsupported image shape {img.shape}")
+    return np.ascontiguousarray(img[..., ::-1])
 
 
 def as_rgb(img: np.ndarray, where: str = "image") -> np.ndarray:
-    """An in-memory ``(H, W)``, ``(H, W, 1|3|4)`` array in RGB(A) order -> RGB uint8."""
+    """An in-memory uint8 ``(H, W)``, ``(H, W, 1|3|4)`` array in grey / RGB(A) order -> RGB."""
     img = np.asarray(img)
+    if img.dtype != np.uint8:
+        raise DataError(f"{where}: expected uint8 pixels, got {img.dtype}")
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[..., 0]
+    if img.ndim == 2:
+        return np.repeat(img[..., None], 3, axis=2)
     if img.ndim == 3 and img.shape[2] in (3, 4):
-        img = img[..., 2::-1]  # RGB(A) -> BGR, so that to_rgb's OpenCV order applies
-    return to_rgb(np.ascontiguousarray(img), where)
+        return np.ascontiguousarray(img[..., :3])
+    raise DataError(
+        f"{where}: unsupported image shape {img.shape}; expected (H, W) or (H, W, 1|3|4)"
+    )
 
 
 def window_for(
@@ -331,10 +317,9 @@ class PPHPredictor:
             res.image_shapes.append((h, w))
             res.keypoint_names.append(list(self.hulls[cat].keypoints))
             res.keypoints_2d_network.append(net2)
-            res.keypoints_2d.append(win.to_source(net2))
-            res.keypoints_3d.append(
-                np.concatenate([win.to_source(net2), net3[:, 2:] * win.scale], axis=1)
-            )
+            src2 = win.to_source(net2)
+            res.keypoints_2d.append(src2)
+            res.keypoints_3d.append(np.concatenate([src2, net3[:, 2:] * win.scale], axis=1))
             lifted = points3d_to_pixels(kp3n_a[i, sl], s)  # network pixel units
             res.keypoints_3d_lifted.append(
                 np.concatenate([win.to_source(lifted[:, :2]), lifted[:, 2:] * win.scale], axis=1)
@@ -382,14 +367,6 @@ class PPHPredictor:
         return visible, int(vis.direction[0])
 
 
-def _hull_path(name_or_path: str) -> str | Path:
-    """A built-in name as is; a relative path from the working directory or the project root."""
-    path = Path(name_or_path)
-    if path.is_absolute() or path.exists() or not (PROJECT_ROOT / path).is_file():
-        return name_or_path
-    return PROJECT_ROOT / path
-
-
 def load_model(
     path: str | Path, hulls: HullSet | str | Path | None = None, device: str = "cpu"
 ) -> PPHPredictor:
@@ -411,11 +388,11 @@ def load_model(
         name = data.get("hulls")
         if not name:
             raise DataError(f"{path}: field config.data.hulls: missing; pass hulls=")
-        hulls = load_hulls(_hull_path(name))
+        hulls = load_hulls(name)
         if data.get("categories"):
             hulls = hulls.select(list(data["categories"]))
     elif not isinstance(hulls, HullSet):
-        hulls = load_hulls(_hull_path(str(hulls)))
+        hulls = load_hulls(hulls)
     if hulls.num_keypoints != margs.num_keypoints or hulls.num_classes != margs.num_seg_classes:
         raise DataError(
             f"{path}: field model_args.num_keypoints: checkpoint has {margs.num_keypoints} "

@@ -25,22 +25,11 @@ RAW_INPUT_PARAMS = (
 # What params.yaml gives the PASCAL3D+ paths while the source is synthetic: DVC stops on a
 # dependency that does not exist, and this file always does (docs/pascal3d.md).
 NO_RAW_INPUT = "data/README.md"
-PROJECT_ROOT = Path(__file__).resolve().parents[1]
-
-
-def hull_file(name_or_path: str) -> str | Path:
-    """``data.hulls`` as :func:`load_hulls` takes it: a built-in name as is; a relative path
-    from the working directory or, when not found there, from the project root (where DVC runs
-    the stages), so params.yaml's ``pipeline/hulls/builtin/...`` works from any directory."""
-    path = Path(name_or_path)
-    if path.is_absolute() or path.exists() or not (PROJECT_ROOT / path).is_file():
-        return name_or_path
-    return PROJECT_ROOT / path
 
 
 def hulls_for(data: DataSection):
     """The hull set of the run, restricted to ``data.categories`` when given."""
-    hulls = load_hulls(hull_file(data.hulls))
+    hulls = load_hulls(data.hulls)
     if data.categories:
         unknown = [c for c in data.categories if c not in hulls.categories]
         if unknown:

@@ -22,6 +22,7 @@ import yaml
 from pipeline.hulls.model import CategoryHull, HullError, HullSet
 
 BUILTIN_DIR = Path(__file__).parent / "builtin"
+PROJECT_ROOT = Path(__file__).resolve().parents[2]  # pipeline/hulls/io.py -> the repository
 BUILTIN_HULL_SETS = tuple(sorted(p.stem for p in BUILTIN_DIR.glob("*.yaml")))
 
 
@@ -126,11 +127,18 @@ def parse_hulls(text: str, name: str, source: str | None = None) -> HullSet:
 
 
 def load_hulls(name_or_path: str | Path) -> HullSet:
-    """A built-in hull set by name (see ``BUILTIN_HULL_SETS``) or a hull file by path."""
+    """A built-in hull set by name (see ``BUILTIN_HULL_SETS``) or a hull file by path.
+
+    A relative path not found from the working directory is looked up from the project root
+    (where DVC runs the stages), so params.yaml's ``pipeline/hulls/builtin/...`` works from any
+    directory.
+    """
     path = Path(name_or_path)
     if str(name_or_path) in BUILTIN_HULL_SETS:
         path = BUILTIN_DIR / f"{name_or_path}.yaml"
         return parse_hulls(path.read_text(), str(name_or_path), source=f"built-in {path.name}")
+    if not path.is_absolute() and not path.exists() and (PROJECT_ROOT / path).is_file():
+        path = PROJECT_ROOT / path
     if not path.is_file():
         raise HullError(
             f"{name_or_path}: no such hull file and not a built-in hull set "
