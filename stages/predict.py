@@ -50,8 +50,8 @@ def parse_bbox(text: str | None) -> tuple[float, float, float, float] | None:
         values = tuple(float(v) for v in parts)
     except ValueError:
         values = ()
-    if len(values) != 4 or not (values[2] > values[0] and values[3] > values[1]):
-        raise UserError(f"--bbox: expected x0,y0,x1,y1 with x1 > x0 and y1 > y0, got {text!r}")
+    if len(values) != 4:  # the order of the corners is checked by pipeline.predict.window_for
+        raise UserError(f"--bbox: expected four numbers x0,y0,x1,y1, got {text!r}")
     return values  # type: ignore[return-value]
 
 
@@ -107,49 +107,45 @@ def command(
     paths = expand_inputs(inputs)
     if not paths:
         raise UserError("no input images (directories hold no image files)")
-    predictor = load_model(model, device=device)
-    if category not in predictor.categories:
-        raise UserError(
-            f"--category: {category!r} is not in hull set {predictor.hulls.name!r} "
-            f"(has {', '.join(predictor.categories)})"
-        )
+    predictor = load_model(model, device=device)  # predict() checks the category
     names = unique_stems(paths)
     chunks = []
     skipped = 0
-    bar = tqdm(total=len(paths), desc="predict", disable=not progress, unit="img")
-    for start in range(0, len(paths), batch_size):
-        batch, sources, stems = [], [], []
-        for path, stem in zip(
-            paths[start : start + batch_size], names[start : start + batch_size], strict=True
-        ):
-            try:
-                batch.append(read_image(path))
-            except DataError as exc:
-                if on_error is OnError.stop:
-                    bar.close()
-                    raise
-                print(f"skipped: {exc}", file=sys.stderr)
-                skipped += 1
-                continue
-            sources.append(str(path))
-            stems.append(stem)
-        if batch:
-            res = predictor.predict(
-                batch,
-                category,
-                None if box is None else [box] * len(batch),
-                enlarge=enlarge,
-                mc=mc,
-                alpha=alpha,
-                batch_size=batch_size,
-            )
-            for i, (src, stem) in enumerate(zip(sources, stems, strict=True)):
-                write_text(out / f"{stem}.json", json.dumps(record(res, i, src), indent=1) + "\n")
-                if figures:
-                    save_png(out / f"{stem}.png", figure(predictor, res, i, batch[i], src))
-            chunks.append((res, sources))
-        bar.update(min(batch_size, len(paths) - start))
-    bar.close()
+    # the with-block closes the bar before any error line is printed
+    with tqdm(total=len(paths), desc="predict", disable=not progress, unit="img") as bar:
+        for start in range(0, len(paths), batch_size):
+            batch, sources, stems = [], [], []
+            for path, stem in zip(
+                paths[start : start + batch_size], names[start : start + batch_size], strict=True
+            ):
+                try:
+                    batch.append(read_image(path))
+                except DataError as exc:
+                    if on_error is OnError.stop:
+                        raise
+                    bar.write(f"skipped: {exc}", file=sys.stderr)  # above the bar
+                    skipped += 1
+                    continue
+                sources.append(str(path))
+                stems.append(stem)
+            if batch:
+                res = predictor.predict(
+                    batch,
+                    category,
+                    None if box is None else [box] * len(batch),
+                    enlarge=enlarge,
+                    mc=mc,
+                    alpha=alpha,
+                    batch_size=batch_size,
+                )
+                for i, (src, stem) in enumerate(zip(sources, stems, strict=True)):
+                    write_text(
+                        out / f"{stem}.json", json.dumps(record(res, i, src), indent=1) + "\n"
+                    )
+                    if figures:
+                        save_png(out / f"{stem}.png", figure(predictor, res, i, batch[i], src))
+                chunks.append((res, sources))
+            bar.update(min(batch_size, len(paths) - start))
     if not chunks:
         raise DataError(f"no readable images among {len(paths)} input(s)")
     extra = {
