@@ -25,14 +25,14 @@ test: $(STAMP)
 # runs it as a DVC experiment with profiles/tiny.yaml's values (dvc exp run -S ...).
 # Then the artifacts are pushed to the default DVC remote (a local directory, see README).
 repro: $(STAMP)
-	PATH=$(abspath $(BIN)):$$PATH $(BIN)/python -m stages.profile $(PROFILE)
+	PATH=$(abspath $(BIN)):$$PATH $(BIN)/python -m pph.tools.profile $(PROFILE)
 	PATH=$(abspath $(BIN)):$$PATH $(BIN)/dvc push -q
 
 # `make check-repro`: `make repro`, then fail unless every committed metric figure and every
 # dvc.lock output hash came out the same, printing what moved (`pph reproduce`; CI runs it
 # from a clean clone). Elsewhere (a GPU, another architecture): `pph reproduce --tolerance 2`.
 check-repro: repro
-	PATH=$(abspath $(BIN)):$$PATH $(BIN)/python -m stages.cli reproduce
+	PATH=$(abspath $(BIN)):$$PATH $(BIN)/python -m pph reproduce
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.run_all

@@ -7,8 +7,8 @@
 # `torchrun --standalone --nproc_per_node 8` (README "Scaling out", docs/scaling.md).
 #
 # Every stage lists (tests/test_dvc_deps.py checks the deps: each one needed, none missing)
-# - its code: every file of `pipeline/` and `stages/` that `python -m stages.cli <command>`
-#   imports, at any depth and including imports inside functions (stages/cli.py, the
+# - its code: every file of `pipeline/` and `stages/` that `python -m pph <command>`
+#   imports, at any depth and including imports inside functions (pph/cli.py, the
 #   command's module, their imports ...); a whole package where the stage imports all or
 #   nearly all of it (pipeline/hulls also holds the built-in hull files);
 # - its data: every path its cmd passes (outputs under outs/metrics/plots), and for prepare
@@ -19,26 +19,24 @@
 # Every path option of a stage command is required, so the cmd names each one.
 stages:
   prepare:
-    cmd: python -m stages.cli prepare --out data/prepared
+    cmd: python -m pph prepare --out data/prepared
     deps:
       - stages/__init__.py
-      - stages/cli.py
       - stages/prepare.py
-      - stages/common.py
-      - stages/config.py
+      - pph/__init__.py
+      - pph/__main__.py
+      - pph/cli.py
+      - pph/config.py
+      - pph/options.py
       - pipeline/__init__.py
-      - pipeline/atomic.py
+      - pipeline/data
       - pipeline/errors.py
-      - pipeline/numerics.py
-      - pipeline/raster.py
-      - pipeline/data/__init__.py
-      - pipeline/data/parquet.py
-      - pipeline/data/pascal3d.py
-      - pipeline/data/png.py
-      - pipeline/data/prepared.py
-      - pipeline/data/split.py
-      - pipeline/data/synthetic.py
       - pipeline/hulls
+      - pipeline/ops/__init__.py
+      - pipeline/ops/raster.py
+      - pipeline/runtime/__init__.py
+      - pipeline/runtime/atomic.py
+      - pipeline/runtime/numerics.py
       - pipeline/synth
       # the files the data params point at (stages/prepare.py RAW_INPUT_PARAMS)
       - ${data.hulls}
@@ -52,45 +50,33 @@ stages:
 
   baseline:
     cmd: >-
-      python -m stages.cli evaluate -r baseline --baseline --no-progress
+      python -m pph evaluate -r baseline --baseline --no-progress
       --train-data data/prepared/train.parquet --test-data data/prepared/test.parquet
       --metrics-out reports/baseline/metrics.json
       --predictions-out data/baseline/predictions.parquet
     deps:
       - stages/__init__.py
-      - stages/cli.py
       - stages/evaluate.py
-      - stages/build.py
-      - stages/common.py
-      - stages/config.py
       - stages/prepare.py
+      - pph/__init__.py
+      - pph/__main__.py
+      - pph/build.py
+      - pph/cli.py
+      - pph/config.py
+      - pph/options.py
       - pipeline/__init__.py
-      - pipeline/atomic.py
-      - pipeline/checkpoint.py
-      - pipeline/coords.py
-      - pipeline/distributed.py
-      - pipeline/engine.py
+      - pipeline/data
       - pipeline/errors.py
-      - pipeline/evaluation.py
-      - pipeline/geometry.py
-      - pipeline/losses.py
-      - pipeline/metrics.py
-      - pipeline/numerics.py
-      - pipeline/raster.py
-      - pipeline/trainset.py
-      - pipeline/data/__init__.py
-      - pipeline/data/parquet.py
-      - pipeline/data/pascal3d.py
-      - pipeline/data/png.py
-      - pipeline/data/prepared.py
-      - pipeline/data/split.py
-      - pipeline/data/synthetic.py
+      - pipeline/eval
       - pipeline/hulls
       - pipeline/nets
+      - pipeline/ops
       - pipeline/pseudo/__init__.py
       - pipeline/pseudo/mc.py
       - pipeline/pseudo/welch.py
+      - pipeline/runtime
       - pipeline/synth
+      - pipeline/train
       - data/prepared
     params:
       - data
@@ -102,35 +88,31 @@ stages:
 
   train_r0:
     cmd: >-
-      ${launcher} -m stages.cli train -r r0 --no-progress --data data/prepared/train.parquet
+      ${launcher} -m pph train -r r0 --no-progress --data data/prepared/train.parquet
       --out models/r0/model.pt --curve reports/r0/train_log.csv
     deps:
       - stages/__init__.py
-      - stages/cli.py
-      - stages/train.py
-      - stages/build.py
-      - stages/common.py
-      - stages/config.py
       - stages/prepare.py
+      - stages/train.py
+      - pph/__init__.py
+      - pph/__main__.py
+      - pph/build.py
+      - pph/cli.py
+      - pph/config.py
+      - pph/options.py
       - pipeline/__init__.py
-      - pipeline/atomic.py
-      - pipeline/checkpoint.py
-      - pipeline/coords.py
-      - pipeline/distributed.py
-      - pipeline/engine.py
-      - pipeline/errors.py
-      - pipeline/geometry.py
-      - pipeline/losses.py
-      - pipeline/numerics.py
-      - pipeline/raster.py
-      - pipeline/trainset.py
       - pipeline/data
+      - pipeline/errors.py
       - pipeline/hulls
       - pipeline/nets
+      - pipeline/ops
       - pipeline/pseudo/__init__.py
+      - pipeline/pseudo/io.py
       - pipeline/pseudo/mc.py
       - pipeline/pseudo/welch.py
+      - pipeline/runtime
       - pipeline/synth
+      - pipeline/train
       - data/prepared/train.parquet
     params:
       - data
@@ -146,44 +128,32 @@ stages:
 
   evaluate_r0:
     cmd: >-
-      python -m stages.cli evaluate -r r0 --no-progress --model models/r0/model.pt
+      python -m pph evaluate -r r0 --no-progress --model models/r0/model.pt
       --train-data data/prepared/train.parquet --test-data data/prepared/test.parquet
       --metrics-out reports/r0/metrics.json --predictions-out data/r0/predictions.parquet
     deps:
       - stages/__init__.py
-      - stages/cli.py
       - stages/evaluate.py
-      - stages/build.py
-      - stages/common.py
-      - stages/config.py
       - stages/prepare.py
+      - pph/__init__.py
+      - pph/__main__.py
+      - pph/build.py
+      - pph/cli.py
+      - pph/config.py
+      - pph/options.py
       - pipeline/__init__.py
-      - pipeline/atomic.py
-      - pipeline/checkpoint.py
-      - pipeline/coords.py
-      - pipeline/distributed.py
-      - pipeline/engine.py
+      - pipeline/data
       - pipeline/errors.py
-      - pipeline/evaluation.py
-      - pipeline/geometry.py
-      - pipeline/losses.py
-      - pipeline/metrics.py
-      - pipeline/numerics.py
-      - pipeline/raster.py
-      - pipeline/trainset.py
-      - pipeline/data/__init__.py
-      - pipeline/data/parquet.py
-      - pipeline/data/pascal3d.py
-      - pipeline/data/png.py
-      - pipeline/data/prepared.py
-      - pipeline/data/split.py
-      - pipeline/data/synthetic.py
+      - pipeline/eval
       - pipeline/hulls
       - pipeline/nets
+      - pipeline/ops
       - pipeline/pseudo/__init__.py
       - pipeline/pseudo/mc.py
       - pipeline/pseudo/welch.py
+      - pipeline/runtime
       - pipeline/synth
+      - pipeline/train
       - models/r0/model.pt
       - data/prepared
     params:
@@ -203,35 +173,31 @@ stages:
     foreach: ${recursions}
     do:
       cmd: >-
-        ${launcher} -m stages.cli infer -r ${key} --no-progress --model models/${item.prev}/model.pt
+        ${launcher} -m pph infer -r ${key} --no-progress --model models/${item.prev}/model.pt
         --data data/prepared/train.parquet --out data/${key}/mc
       deps:
         - stages/__init__.py
-        - stages/cli.py
         - stages/infer.py
-        - stages/build.py
-        - stages/common.py
-        - stages/config.py
         - stages/prepare.py
+        - pph/__init__.py
+        - pph/__main__.py
+        - pph/build.py
+        - pph/cli.py
+        - pph/config.py
+        - pph/options.py
         - pipeline/__init__.py
-        - pipeline/atomic.py
-        - pipeline/checkpoint.py
-        - pipeline/coords.py
-        - pipeline/distributed.py
-        - pipeline/engine.py
-        - pipeline/errors.py
-        - pipeline/geometry.py
-        - pipeline/losses.py
-        - pipeline/numerics.py
-        - pipeline/raster.py
-        - pipeline/trainset.py
         - pipeline/data
+        - pipeline/errors.py
         - pipeline/hulls
         - pipeline/nets
+        - pipeline/ops
         - pipeline/pseudo/__init__.py
+        - pipeline/pseudo/io.py
         - pipeline/pseudo/mc.py
         - pipeline/pseudo/welch.py
+        - pipeline/runtime
         - pipeline/synth
+        - pipeline/train
         - models/${item.prev}/model.pt
         - data/prepared/train.parquet
       params:
@@ -248,29 +214,29 @@ stages:
     foreach: ${recursions}
     do:
       cmd: >-
-        ${launcher} -m stages.cli filter -r ${key} --no-progress --mc data/${key}/mc
+        ${launcher} -m pph filter -r ${key} --no-progress --mc data/${key}/mc
         --data data/prepared/train.parquet --out data/${key}/filtered
         --metrics-out reports/${key}/filter.json
       deps:
         - stages/__init__.py
-        - stages/cli.py
         - stages/filter.py
-        - stages/pseudo_common.py
-        - stages/common.py
-        - stages/config.py
         - stages/prepare.py
+        - stages/pseudo_common.py
+        - pph/__init__.py
+        - pph/__main__.py
+        - pph/cli.py
+        - pph/config.py
+        - pph/options.py
         - pipeline/__init__.py
-        - pipeline/atomic.py
-        - pipeline/distributed.py
-        - pipeline/errors.py
-        - pipeline/metrics.py
-        - pipeline/numerics.py
-        - pipeline/pseudo_metrics.py
-        - pipeline/pseudolabel.py
-        - pipeline/raster.py
         - pipeline/data
+        - pipeline/errors.py
+        - pipeline/eval/__init__.py
+        - pipeline/eval/metrics.py
         - pipeline/hulls
+        - pipeline/ops/__init__.py
+        - pipeline/ops/raster.py
         - pipeline/pseudo
+        - pipeline/runtime
         - pipeline/synth
         - data/${key}/mc
         - data/prepared/train.parquet
@@ -287,29 +253,29 @@ stages:
     foreach: ${recursions}
     do:
       cmd: >-
-        ${launcher} -m stages.cli search -r ${key} --no-progress --mc data/${key}/mc
+        ${launcher} -m pph search -r ${key} --no-progress --mc data/${key}/mc
         --labels data/${key}/filtered --data data/prepared/train.parquet
         --out data/${key}/targets --metrics-out reports/${key}/search.json
       deps:
         - stages/__init__.py
-        - stages/cli.py
-        - stages/search.py
-        - stages/pseudo_common.py
-        - stages/common.py
-        - stages/config.py
         - stages/prepare.py
+        - stages/pseudo_common.py
+        - stages/search.py
+        - pph/__init__.py
+        - pph/__main__.py
+        - pph/cli.py
+        - pph/config.py
+        - pph/options.py
         - pipeline/__init__.py
-        - pipeline/atomic.py
-        - pipeline/distributed.py
-        - pipeline/errors.py
-        - pipeline/metrics.py
-        - pipeline/numerics.py
-        - pipeline/pseudo_metrics.py
-        - pipeline/pseudolabel.py
-        - pipeline/raster.py
         - pipeline/data
+        - pipeline/errors.py
+        - pipeline/eval/__init__.py
+        - pipeline/eval/metrics.py
         - pipeline/hulls
+        - pipeline/ops/__init__.py
+        - pipeline/ops/raster.py
         - pipeline/pseudo
+        - pipeline/runtime
         - pipeline/synth
         - data/${key}/mc
         - data/${key}/filtered
@@ -327,37 +293,33 @@ stages:
     foreach: ${recursions}
     do:
       cmd: >-
-        ${launcher} -m stages.cli train -r ${key} --no-progress --data data/prepared/train.parquet
+        ${launcher} -m pph train -r ${key} --no-progress --data data/prepared/train.parquet
         --init models/${item.prev}/model.pt --labels data/${key}/filtered
         --targets data/${key}/targets --out models/${key}/model.pt
         --curve reports/${key}/train_log.csv
       deps:
         - stages/__init__.py
-        - stages/cli.py
-        - stages/train.py
-        - stages/build.py
-        - stages/common.py
-        - stages/config.py
         - stages/prepare.py
+        - stages/train.py
+        - pph/__init__.py
+        - pph/__main__.py
+        - pph/build.py
+        - pph/cli.py
+        - pph/config.py
+        - pph/options.py
         - pipeline/__init__.py
-        - pipeline/atomic.py
-        - pipeline/checkpoint.py
-        - pipeline/coords.py
-        - pipeline/distributed.py
-        - pipeline/engine.py
-        - pipeline/errors.py
-        - pipeline/geometry.py
-        - pipeline/losses.py
-        - pipeline/numerics.py
-        - pipeline/raster.py
-        - pipeline/trainset.py
         - pipeline/data
+        - pipeline/errors.py
         - pipeline/hulls
         - pipeline/nets
+        - pipeline/ops
         - pipeline/pseudo/__init__.py
+        - pipeline/pseudo/io.py
         - pipeline/pseudo/mc.py
         - pipeline/pseudo/welch.py
+        - pipeline/runtime
         - pipeline/synth
+        - pipeline/train
         - data/prepared/train.parquet
         - models/${item.prev}/model.pt
         - data/${key}/filtered
@@ -378,45 +340,33 @@ stages:
     foreach: ${recursions}
     do:
       cmd: >-
-        python -m stages.cli evaluate -r ${key} --no-progress --model models/${key}/model.pt
+        python -m pph evaluate -r ${key} --no-progress --model models/${key}/model.pt
         --train-data data/prepared/train.parquet --test-data data/prepared/test.parquet
         --metrics-out reports/${key}/metrics.json
         --predictions-out data/${key}/predictions.parquet
       deps:
         - stages/__init__.py
-        - stages/cli.py
         - stages/evaluate.py
-        - stages/build.py
-        - stages/common.py
-        - stages/config.py
         - stages/prepare.py
+        - pph/__init__.py
+        - pph/__main__.py
+        - pph/build.py
+        - pph/cli.py
+        - pph/config.py
+        - pph/options.py
         - pipeline/__init__.py
-        - pipeline/atomic.py
-        - pipeline/checkpoint.py
-        - pipeline/coords.py
-        - pipeline/distributed.py
-        - pipeline/engine.py
+        - pipeline/data
         - pipeline/errors.py
-        - pipeline/evaluation.py
-        - pipeline/geometry.py
-        - pipeline/losses.py
-        - pipeline/metrics.py
-        - pipeline/numerics.py
-        - pipeline/raster.py
-        - pipeline/trainset.py
-        - pipeline/data/__init__.py
-        - pipeline/data/parquet.py
-        - pipeline/data/pascal3d.py
-        - pipeline/data/png.py
-        - pipeline/data/prepared.py
-        - pipeline/data/split.py
-        - pipeline/data/synthetic.py
+        - pipeline/eval
         - pipeline/hulls
         - pipeline/nets
+        - pipeline/ops
         - pipeline/pseudo/__init__.py
         - pipeline/pseudo/mc.py
         - pipeline/pseudo/welch.py
+        - pipeline/runtime
         - pipeline/synth
+        - pipeline/train
         - models/${key}/model.pt
         - data/prepared
       params:
@@ -436,26 +386,32 @@ stages:
     # Depends on the whole data/ directory, i.e. on every stage writing below it (every
     # recursion's mc/filtered/targets and each evaluate's predictions, which are written
     # together with reports/<rK>/metrics.json), whatever the number of recursions.
-    cmd: python -m stages.cli report --no-progress --data-dir data --out reports
+    cmd: python -m pph report --no-progress --data-dir data --out reports
     deps:
       - stages/__init__.py
-      - stages/cli.py
-      - stages/report.py
-      - stages/pseudo_common.py
-      - stages/common.py
-      - stages/config.py
       - stages/prepare.py
+      - stages/pseudo_common.py
+      - stages/report.py
+      - pph/__init__.py
+      - pph/__main__.py
+      - pph/cli.py
+      - pph/config.py
+      - pph/options.py
       - pipeline/__init__.py
-      - pipeline/atomic.py
-      - pipeline/errors.py
-      - pipeline/evaluation.py
-      - pipeline/metrics.py
-      - pipeline/numerics.py
-      - pipeline/raster.py
-      - pipeline/reporting.py
-      - pipeline/viz.py
       - pipeline/data
+      - pipeline/errors.py
+      - pipeline/eval
       - pipeline/hulls
+      - pipeline/ops/__init__.py
+      - pipeline/ops/raster.py
+      - pipeline/pseudo/__init__.py
+      - pipeline/pseudo/io.py
+      - pipeline/report/__init__.py
+      - pipeline/report/figures.py
+      - pipeline/report/tables.py
+      - pipeline/runtime/__init__.py
+      - pipeline/runtime/atomic.py
+      - pipeline/runtime/numerics.py
       - pipeline/synth
       - data
     params:

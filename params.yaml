@@ -1,5 +1,5 @@
 # The default profile: the main job, end to end on 2 CPU cores in minutes.
-# Every section maps onto a typed dataclass in stages/config.py; unknown keys are errors.
+# Every section maps onto a typed dataclass in pph/config.py; unknown keys are errors.
 # Other profiles (profiles/*.yaml) are overlays of the keys that differ:
 #   make repro PROFILE=tiny   ->   dvc exp run -S <each overlay key>=<value>
 
@@ -109,7 +109,7 @@ report:
   gallery_samples: 16
 
 # Launcher of the stages that can run on several processes (train, infer, filter, search),
-# for dvc.yaml's `cmd: ${launcher} -m stages.cli ...`: `python` (one process) or e.g.
+# for dvc.yaml's `cmd: ${launcher} -m pph ...`: `python` (one process) or e.g.
 # `torchrun --nproc_per_node 8` (README, "Scaling out"; docs/scaling.md).
 launcher: python
 

@@ -22,11 +22,11 @@ import numpy as np
 import torch
 
 from benchmarks.settings import committed_params, environment
-from pipeline.engine import mc_predict
 from pipeline.hulls import load_hulls
 from pipeline.nets import build_model
-from stages.build import build_model_args
-from stages.config import load_config
+from pipeline.train.engine import mc_predict
+from pph.build import build_model_args
+from pph.config import load_config
 
 ROOT = Path(__file__).resolve().parents[1]
 REPORT = ROOT / "reports" / "bench" / "infer.json"

@@ -1,6 +1,6 @@
-"""Pinned CPU numerics (``pipeline.numerics``): what the pin costs, and that it holds.
+"""Pinned CPU numerics (``pipeline.runtime.numerics``): what the pin costs, and that it holds.
 
-Runs the real ``train`` stage (``python -m stages.cli train -r r0``) on a small prepared set
+Runs the real ``train`` stage (``python -m pph train -r r0``) on a small prepared set
 with the committed ``params.yaml``'s model and batch (``HEAD:params.yaml``, not the
 workspace's; image size, steps and sample counts are this benchmark's own), in subprocesses:
 
@@ -30,7 +30,7 @@ import time
 from pathlib import Path
 
 from benchmarks.settings import committed_params, cpu_name
-from pipeline.numerics import AVX2_ENV
+from pipeline.runtime.numerics import AVX2_ENV
 
 ROOT = Path(__file__).resolve().parents[1]
 REPORT = ROOT / "reports" / "bench" / "numerics.json"
@@ -46,7 +46,7 @@ CAPABILITIES = ("default", "avx2", "avx512")  # ATEN_CPU_CAPABILITY values torch
 
 
 def _cli(*args: str, params: Path, sets: tuple[str, ...]) -> list[str]:
-    argv = [sys.executable, "-m", "stages.cli", *args, "--params", str(params)]
+    argv = [sys.executable, "-m", "pph", *args, "--params", str(params)]
     for s in sets:
         argv += ["--set", s]
     return argv

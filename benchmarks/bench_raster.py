@@ -27,7 +27,7 @@ import cv2
 import numba
 import numpy as np
 
-from pipeline.raster import render_planar_maps
+from pipeline.ops.raster import render_planar_maps
 
 SIZE = 64
 REPORT = Path(__file__).resolve().parents[1] / "reports" / "bench" / "raster.json"
@@ -82,7 +82,7 @@ def _best_of(fn, repeats: int) -> float:
 
 def _cold_compile_seconds() -> float:
     """First-call time in a fresh interpreter with an empty numba cache (compile included)."""
-    code = ("import time, numpy as np; from pipeline.raster import render_planar_maps as r; "
+    code = ("import time, numpy as np; from pipeline.ops.raster import render_planar_maps as r; "
             "t = time.perf_counter(); "
             "r(np.zeros((1, 3, 2)), np.ones((1, 3)), np.array([[0, 1, 2]]), 8, 8); "
             "print(time.perf_counter() - t)")

@@ -33,7 +33,7 @@ def stage_commands(tmp: Path, params: Path) -> list[tuple[str, list[str]]]:
 
 
 def _commands(tmp: Path) -> list[tuple[str, list[str]]]:
-    cli = [sys.executable, "-m", "stages.cli"]
+    cli = [sys.executable, "-m", "pph"]
     data = ["--data", "data/prepared/train.parquet"]
     return [
         (

@@ -27,8 +27,8 @@ import numba
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from pipeline.ops.raster import render_planar_maps
 from pipeline.pseudo.search import draw_noise, search_pseudo_targets
-from pipeline.raster import render_planar_maps
 
 SIZE = 64
 N_BATCH = 16

@@ -23,7 +23,7 @@ import numba
 import numpy as np
 
 from pipeline.hulls import load_hulls
-from pipeline.raster import render_planar_maps
+from pipeline.ops.raster import render_planar_maps
 from pipeline.synth import CATEGORIES, SynthConfig, generate
 
 REPORT = Path(__file__).resolve().parents[1] / "reports" / "bench" / "synth.json"

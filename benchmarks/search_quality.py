@@ -3,8 +3,8 @@
 Run as ``python -m benchmarks.search_quality [-r r1] [--labels pseudo|mc-certain|mc-all|gt]
 [--direction chosen|oracle]`` after ``dvc repro`` (or ``dvc exp apply NAME``): it reads
 ``data/<rK>/mc`` and ``data/<rK>/filtered`` of the workspace (or of ``--data-dir``), reruns
-:func:`pipeline.pseudolabel.search_targets` with several (rounds, candidates, sigma) settings on
-the unlabeled samples and prints the mean 2D error of the targets against the ground truth (all /
+:func:`pipeline.pseudo.labelling.search_targets` with several (rounds, candidates, sigma) settings
+on the unlabeled samples and prints the mean 2D error of the targets against the ground truth (all /
 visible keypoints, category means), beside the prediction's own error and the time each setting
 took. Rows with two sigmas are a geometric schedule from the first to the second, run as chained
 one-round searches (round ``t`` seeded ``search.seed + t``).
@@ -31,11 +31,11 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.data.prepared import load_prepared
-from pipeline.data.pseudo_io import align, decode_maps, read_artifact
-from pipeline.metrics import aggregate_per_category
-from pipeline.pseudo_metrics import direction_accuracy, true_direction
-from pipeline.pseudolabel import search_targets
-from stages.common import config_from
+from pipeline.eval.metrics import aggregate_per_category
+from pipeline.pseudo.io import align, decode_maps, read_artifact
+from pipeline.pseudo.labelling import search_targets
+from pipeline.pseudo.quality import direction_accuracy, true_direction
+from pph.options import config_from
 from stages.prepare import hulls_for
 from stages.pseudo_common import read_mc
 
@@ -59,7 +59,7 @@ def _errors(points: list[np.ndarray], gt: list[np.ndarray], vis: list[np.ndarray
 
 
 def oracle_direction(keypoints_3d: list[np.ndarray], gt_3d: list[np.ndarray]) -> np.ndarray:
-    """Per sample the right depth direction (:func:`pipeline.pseudo_metrics.true_direction`),
+    """Per sample the right depth direction (:func:`pipeline.pseudo.quality.true_direction`),
     ``-1`` for the degenerate samples that have none."""
     return np.where(true_direction(keypoints_3d, gt_3d) > 0, 1, -1).astype(np.int8)
 

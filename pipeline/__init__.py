@@ -17,7 +17,10 @@ Conventions, stated once for the whole package:
 - 3D keypoints live in the camera frame of an orthographic camera: ``X[..., :2]`` is the image
   position, ``z`` the depth, larger = farther.
 - Segmentation classes: 0 is the shared background, the global plane ``p`` is class ``p + 1``;
-  255 marks an uncertain pixel in a pseudo-label.
+  :data:`UNCERTAIN` (255) marks a pixel without a label: uncertain in a pseudo-label, ignored
+  by the segmentation loss.
 """
 
 __version__ = "0.1.0"
+
+UNCERTAIN = 255  # uint8 class id of a pixel without a label (the one definition)

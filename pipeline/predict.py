@@ -29,7 +29,7 @@ Outputs per image ``i`` of category ``z`` (``k_z`` local keypoints, hull order):
 - ``segmentation[i]`` ``(H, W)`` uint8 class map in source pixels (0 background, global
   plane ``p`` -> ``p + 1``, see :mod:`pipeline`); ``segmentation_network[i]`` the network's map;
 - with ``mc > 0``: ``certain[i]`` ``(H, W)`` bool and ``p_value[i]`` ``(H, W)`` float32
-  (MC-dropout Welch test, :func:`pipeline.engine.mc_predict`), in source pixels.
+  (MC-dropout Welch test, :func:`pipeline.train.engine.mc_predict`), in source pixels.
 """
 
 from __future__ import annotations
@@ -45,12 +45,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from pipeline.checkpoint import load_checkpoint
-from pipeline.coords import points3d_to_pixels, to_pixels
 from pipeline.data.pascal3d import CropWindow, crop_image, crop_window
 from pipeline.errors import DataError, UserError
 from pipeline.hulls import HullSet, load_hulls
 from pipeline.nets import ModelArgs, PPHNet, build_model
+from pipeline.ops.coords import points3d_to_pixels, to_pixels
+from pipeline.train.checkpoint import load_checkpoint
 
 __all__ = [
     "IMAGE_SUFFIXES",
@@ -272,7 +272,7 @@ class PPHPredictor:
         seg_a = np.concatenate(seg) if seg else None
         mcp = None
         if mc > 0 and n and self.net.segmentation is not None:
-            from pipeline.engine import mc_predict
+            from pipeline.train.engine import mc_predict
 
             mcp = mc_predict(
                 self.net,
@@ -518,7 +518,7 @@ def figure(
     import matplotlib.pyplot as plt
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    from pipeline.viz import class_palette, overlay_labels
+    from pipeline.report.figures import class_palette, overlay_labels
 
     cat = result.categories[i]
     hull = model.hulls[cat]

@@ -1,6 +1,6 @@
 # Semi-supervised benchmark profile (pph benchmark run; reports/benchmark.md).
 # Pinned here so the benchmark's setting does not drift with params.yaml's defaults.
-# Every experiment adds data.labeled_fraction and its own keys (stages/benchmark.py).
+# Every experiment adds data.labeled_fraction and its own keys (pph/tools/benchmark.py).
 data:
   n_train_per_category: 200
   n_test_per_category: 60

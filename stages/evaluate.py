@@ -11,19 +11,19 @@ import numpy as np
 import pyarrow as pa
 import typer
 
-from pipeline.atomic import write_text
-from pipeline.checkpoint import load_checkpoint
-from pipeline.coords import points3d_to_pixels, to_pixels
 from pipeline.data.parquet import write_table
 from pipeline.data.prepared import PreparedData, load_prepared
-from pipeline.engine import predict
 from pipeline.errors import DataError
-from pipeline.evaluation import METRICS, evaluate, per_sample_errors, trivial_baseline
+from pipeline.eval.evaluation import METRICS, evaluate, per_sample_errors, trivial_baseline
 from pipeline.hulls import HullSet
 from pipeline.nets import build_model
-from pipeline.trainset import class_masks
-from stages.build import build_model_args, resolve_device, set_threads
-from stages.common import ParamsOpt, RecursionOpt, SetOpt, config_from, user_errors
+from pipeline.ops.coords import points3d_to_pixels, to_pixels
+from pipeline.runtime.atomic import write_text
+from pipeline.train.checkpoint import load_checkpoint
+from pipeline.train.engine import predict
+from pipeline.train.trainset import class_masks
+from pph.build import build_model_args, resolve_device, set_threads
+from pph.options import ParamsOpt, RecursionOpt, SetOpt, config_from, user_errors
 from stages.prepare import hulls_for
 
 PREDICTIONS_SCHEMA = pa.schema(

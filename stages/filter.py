@@ -1,7 +1,7 @@
 """``pph filter -r rK``: segmentation pseudo-labels with an "uncertain" class (MC certainty,
 visibility with depth reversal, plane agreement), to ``data/<rK>/filtered/``.
 
-Shards (:mod:`pipeline.distributed`): sorted by ``sample_id``, sample ``i`` goes to shard
+Shards (:mod:`pipeline.runtime.distributed`): sorted by ``sample_id``, sample ``i`` goes to shard
 ``i mod N`` (the filter is deterministic and per sample). Under ``torchrun`` every rank is a
 shard and rank 0 merges and writes the metrics; with separate processes run
 ``--shard-index I --shard-count N`` for each ``I``, then the same command with
@@ -17,11 +17,10 @@ from typing import Annotated
 import numpy as np
 import typer
 
-from pipeline import distributed
-from pipeline.atomic import atomic_dir, write_text
 from pipeline.data.png import encode_png
 from pipeline.data.prepared import PreparedData, load_prepared
-from pipeline.data.pseudo_io import (
+from pipeline.hulls import HullSet
+from pipeline.pseudo.io import (
     align,
     decode_maps,
     merge_shards,
@@ -29,11 +28,12 @@ from pipeline.data.pseudo_io import (
     write_part,
     write_shard,
 )
-from pipeline.hulls import HullSet
-from pipeline.pseudo_metrics import direction_accuracy, label_quality
-from pipeline.pseudolabel import filter_pseudo_labels
-from stages.common import ParamsOpt, RecursionOpt, SetOpt, config_from, user_errors
-from stages.config import as_dict
+from pipeline.pseudo.labelling import filter_pseudo_labels
+from pipeline.pseudo.quality import direction_accuracy, label_quality
+from pipeline.runtime import distributed
+from pipeline.runtime.atomic import atomic_dir, write_text
+from pph.config import as_dict
+from pph.options import ParamsOpt, RecursionOpt, SetOpt, config_from, user_errors
 from stages.prepare import hulls_for
 from stages.pseudo_common import MCRows, read_mc
 

@@ -1,12 +1,12 @@
 """``pph infer -r rK``: MC-dropout inference of the previous model on the unlabeled samples,
-written to ``data/<rK>/mc/`` (schema ``mc``, see :mod:`pipeline.data.pseudo_io`).
+written to ``data/<rK>/mc/`` (schema ``mc``, see :mod:`pipeline.pseudo.io`).
 
-Shards (:mod:`pipeline.distributed`): the unlabeled samples sorted by ``sample_id`` form fixed
-MC batches of ``infer.batch_size``; batch ``g`` goes to shard ``g mod N`` and its dropout masks
-are seeded from ``(infer.seed, g)``, so the merged artifact is byte-identical to one process's.
-Under ``torchrun`` every rank is a shard and rank 0 merges; with separate processes run
-``--shard-index I --shard-count N`` for each ``I``, then the same command with
-``--merge --shard-count N``.
+Shards (:mod:`pipeline.runtime.distributed`): the unlabeled samples sorted by ``sample_id`` form
+fixed MC batches of ``infer.batch_size``; batch ``g`` goes to shard ``g mod N`` and its dropout
+masks are seeded from ``(infer.seed, g)``, so the merged artifact is byte-identical to one
+process's. Under ``torchrun`` every rank is a shard and rank 0 merges; with separate processes run
+``--shard-index I --shard-count N`` for each ``I``, then the same command with ``--merge
+--shard-count N``.
 """
 
 from __future__ import annotations
@@ -17,20 +17,20 @@ from typing import Annotated
 import numpy as np
 import typer
 
-from pipeline import distributed
-from pipeline.atomic import atomic_dir
-from pipeline.checkpoint import load_checkpoint
-from pipeline.coords import points3d_to_pixels, to_pixels
 from pipeline.data.png import encode_png
 from pipeline.data.prepared import load_prepared
-from pipeline.data.pseudo_io import merge_shards, write_part, write_shard
-from pipeline.engine import mc_predict
 from pipeline.errors import DataError
 from pipeline.nets import build_model
-from pipeline.trainset import class_masks
-from stages.build import build_model_args, resolve_device, set_threads
-from stages.common import ParamsOpt, RecursionOpt, SetOpt, config_from, user_errors
-from stages.config import as_dict
+from pipeline.ops.coords import points3d_to_pixels, to_pixels
+from pipeline.pseudo.io import merge_shards, write_part, write_shard
+from pipeline.runtime import distributed
+from pipeline.runtime.atomic import atomic_dir
+from pipeline.train.checkpoint import load_checkpoint
+from pipeline.train.engine import mc_predict
+from pipeline.train.trainset import class_masks
+from pph.build import build_model_args, resolve_device, set_threads
+from pph.config import as_dict
+from pph.options import ParamsOpt, RecursionOpt, SetOpt, config_from, user_errors
 from stages.prepare import hulls_for
 
 ShardIndexOpt = Annotated[

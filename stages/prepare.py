@@ -7,11 +7,11 @@ from typing import Annotated
 
 import typer
 
-from pipeline.atomic import atomic_dir
 from pipeline.errors import UserError
 from pipeline.hulls import load_hulls
-from stages.common import ParamsOpt, SetOpt, config_from, user_errors
-from stages.config import Config, DataSection, as_dict
+from pipeline.runtime.atomic import atomic_dir
+from pph.config import Config, DataSection, as_dict
+from pph.options import ParamsOpt, SetOpt, config_from, user_errors
 
 PREPARED_FILES = ("train.parquet", "test.parquet")
 # The params that name files prepare reads. dvc.yaml lists each (``${data.hulls}``, ...) as a

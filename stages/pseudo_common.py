@@ -9,8 +9,8 @@ from typing import NamedTuple
 import numpy as np
 
 from pipeline.data.prepared import PreparedData
-from pipeline.data.pseudo_io import align, decode_maps, read_artifact
 from pipeline.hulls import HullSet
+from pipeline.pseudo.io import align, decode_maps, read_artifact
 
 
 class MCRows(NamedTuple):

@@ -11,12 +11,19 @@ from typing import Annotated
 import numpy as np
 import typer
 
-from pipeline.atomic import atomic_dir, write_text
 from pipeline.data.prepared import load_prepared
-from pipeline.data.pseudo_io import align, decode_maps, local_to_global, read_artifact
 from pipeline.errors import DataError
-from pipeline.evaluation import METRICS
-from pipeline.reporting import (
+from pipeline.eval.evaluation import METRICS
+from pipeline.pseudo.io import align, decode_maps, local_to_global, read_artifact
+from pipeline.report.figures import (
+    class_palette,
+    draw_keypoints,
+    grid,
+    overlay_labels,
+    put_label,
+    save_png,
+)
+from pipeline.report.tables import (
     per_category_table,
     plot_recursions,
     pseudo_table,
@@ -24,8 +31,8 @@ from pipeline.reporting import (
     rows_to_csv,
     summary_table,
 )
-from pipeline.viz import class_palette, draw_keypoints, grid, overlay_labels, put_label, save_png
-from stages.common import ParamsOpt, SetOpt, config_from, user_errors
+from pipeline.runtime.atomic import atomic_dir, write_text
+from pph.options import ParamsOpt, SetOpt, config_from, user_errors
 from stages.prepare import hulls_for
 from stages.pseudo_common import read_mc
 

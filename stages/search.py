@@ -1,9 +1,9 @@
 """``pph search -r rK``: 2D pseudo-targets by the exploration-exploitation search over noisy
 planar maps (paper eqs. 6-8), to ``data/<rK>/targets/``.
 
-Shards (:mod:`pipeline.distributed`): sorted by ``sample_id``, sample ``i`` goes to shard
+Shards (:mod:`pipeline.runtime.distributed`): sorted by ``sample_id``, sample ``i`` goes to shard
 ``i mod N``; each sample's noise is drawn from ``(search.seed, sample_id)``
-(:func:`pipeline.pseudolabel.search_targets`), so a sample's targets do not depend on its
+(:func:`pipeline.pseudo.labelling.search_targets`), so a sample's targets do not depend on its
 shard. Under ``torchrun`` every rank is a shard and rank 0 merges and writes the metrics; with
 separate processes run ``--shard-index I --shard-count N`` for each ``I``, then the same command
 with ``--merge --shard-count N``. The merged artifact and metrics equal a single process's.
@@ -18,10 +18,9 @@ from typing import Annotated
 import numpy as np
 import typer
 
-from pipeline import distributed
-from pipeline.atomic import atomic_dir, write_text
 from pipeline.data.prepared import PreparedData, load_prepared
-from pipeline.data.pseudo_io import (
+from pipeline.hulls import HullSet
+from pipeline.pseudo.io import (
     align,
     decode_maps,
     merge_shards,
@@ -29,11 +28,12 @@ from pipeline.data.pseudo_io import (
     write_part,
     write_shard,
 )
-from pipeline.hulls import HullSet
-from pipeline.pseudo_metrics import target_quality
-from pipeline.pseudolabel import search_targets
-from stages.common import ParamsOpt, RecursionOpt, SetOpt, config_from, user_errors
-from stages.config import as_dict
+from pipeline.pseudo.labelling import search_targets
+from pipeline.pseudo.quality import target_quality
+from pipeline.runtime import distributed
+from pipeline.runtime.atomic import atomic_dir, write_text
+from pph.config import as_dict
+from pph.options import ParamsOpt, RecursionOpt, SetOpt, config_from, user_errors
 from stages.prepare import hulls_for
 from stages.pseudo_common import read_mc
 

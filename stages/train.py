@@ -6,10 +6,10 @@ trains on labeled samples plus the unlabeled ones with recursion K's pseudo-labe
 under ``.pph-resume/`` (outside DVC's outputs, keyed by config and input digests), so a killed
 run continues where it stopped and ends with the same weights as an uninterrupted one.
 
-Under ``torchrun --nproc_per_node N -m stages.cli train ...`` (one or several nodes) the same
-command trains data-parallel (:mod:`pipeline.distributed`): every rank reads the inputs, rank 0
-alone writes the resume checkpoint, the curve and the model, and barriers keep the other ranks
-from running ahead of those writes or exiting before the model exists.
+Under ``torchrun --nproc_per_node N -m pph train ...`` (one or several nodes) the same command
+trains data-parallel (:mod:`pipeline.runtime.distributed`): every rank reads the inputs, rank 0
+alone writes the resume checkpoint, the curve and the model, and barriers keep the other ranks from
+running ahead of those writes or exiting before the model exists.
 """
 
 from __future__ import annotations
@@ -26,17 +26,17 @@ import numpy as np
 import torch
 import typer
 
-from pipeline import distributed
-from pipeline.atomic import write_text
-from pipeline.checkpoint import load_checkpoint, save_checkpoint
 from pipeline.data.prepared import load_prepared
-from pipeline.engine import make_optimizer, train
 from pipeline.errors import DataError
 from pipeline.nets import build_model
-from pipeline.trainset import concat, labeled_trainset, unlabeled_trainset
-from stages.build import build_model_args, build_train_args, set_threads
-from stages.common import ParamsOpt, RecursionOpt, SetOpt, config_from, user_errors
-from stages.config import as_dict
+from pipeline.runtime import distributed
+from pipeline.runtime.atomic import write_text
+from pipeline.train.checkpoint import load_checkpoint, save_checkpoint
+from pipeline.train.engine import make_optimizer, train
+from pipeline.train.trainset import concat, labeled_trainset, unlabeled_trainset
+from pph.build import build_model_args, build_train_args, set_threads
+from pph.config import as_dict
+from pph.options import ParamsOpt, RecursionOpt, SetOpt, config_from, user_errors
 from stages.prepare import hulls_for
 
 RESUME_DIR = Path(".pph-resume")
@@ -106,7 +106,7 @@ def _train(env: distributed.DistEnv, recursion: str, params: Path, set_: list[st
     if recursion != "r0":
         if labels is None or targets is None:
             raise DataError(f"train -r {recursion}: --labels and --targets are required for r > 0")
-        from pipeline.data.pseudo_io import read_pseudo_for_training
+        from pipeline.pseudo.io import read_pseudo_for_training
 
         unl = prepared.subset(~prepared.is_labeled)
         targets_px, pseudo = read_pseudo_for_training(labels, targets, unl, hulls)

@@ -1,7 +1,7 @@
 """Shared fixtures of the reliability tests (``tests/test_reliability_*.py``).
 
 ``tiny_pipeline`` (session scope, built on first use only) runs prepare -> train r0 ->
-infer r1 -> filter r1 -> search r1 as ``python -m stages.cli`` subprocesses on a tiny
+infer r1 -> filter r1 -> search r1 as ``python -m pph`` subprocesses on a tiny
 synthetic dataset, with this checkout on ``PYTHONPATH`` and every network connection refused
 (a ``sitecustomize`` that patches :mod:`socket`). Paths inside the run directory follow
 ``dvc.yaml`` (``data/prepared``, ``models/r0/model.pt``, ``data/r1/mc``, ...), so a test can
@@ -11,9 +11,9 @@ copy inputs into its own directory and re-run a stage with the same command line
 # ruff: noqa: E402  (the pin below must run before the imports that load numpy and torch)
 from __future__ import annotations
 
-from pipeline.numerics import pin_cpu_numerics
+from pipeline.runtime.numerics import pin_cpu_numerics
 
-# The test process runs the kernels the stage processes run (stages.cli pins them), so results
+# The test process runs the kernels the stage processes run (pph.cli pins them), so results
 # computed in-process compare with a stage's bytes; before torch/numpy load.
 pin_cpu_numerics()
 
@@ -128,15 +128,15 @@ def connect_ex(self, address):
 socket.socket.connect, socket.socket.connect_ex = connect, connect_ex
 socket.getaddrinfo = socket.gethostbyname = socket.gethostbyname_ex = _refuse
 with open(os.environ["PPH_OFFLINE_LOG"], "a") as _log:
-    _log.write(" ".join(sys.orig_argv[1:4]) + "\\n")  # e.g. "-m stages.cli prepare"
+    _log.write(" ".join(sys.orig_argv[1:4]) + "\\n")  # e.g. "-m pph prepare"
 """
 
 
 def stage_argv(
     stage: str, *args: str, sets: tuple[str, ...] = TINY_SETS, params: Path | str = PARAMS
 ) -> list[str]:
-    """``python -m stages.cli STAGE --params P --set ... ARGS`` (``args`` after the options)."""
-    argv = [sys.executable, "-m", "stages.cli", stage, "--params", str(params)]
+    """``python -m pph STAGE --params P --set ... ARGS`` (``args`` after the options)."""
+    argv = [sys.executable, "-m", "pph", stage, "--params", str(params)]
     for s in sets:
         argv += ["--set", s]
     return argv + list(args)

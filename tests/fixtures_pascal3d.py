@@ -321,7 +321,7 @@ def annotated_visibility(planes: np.ndarray, kp3: np.ndarray, height: int, width
                          defined: np.ndarray | None = None) -> np.ndarray:
     """``(K,)`` bool visibility as an annotator marks it: inside the image and not behind a
     plane of the hull (z-buffer of the posed template, 2 % depth tolerance)."""
-    from pipeline.raster import render_planar_maps
+    from pipeline.ops.raster import render_planar_maps
 
     defined = np.ones(len(kp3), bool) if defined is None else np.asarray(defined, bool)
     maps = render_planar_maps(kp3[None, :, :2], kp3[None, :, 2], planes, height, width,

@@ -1,8 +1,9 @@
 """Artifacts honour the umask: what ``open()`` / ``mkdir()`` would create, never 0600 / 0700.
 
-A DVC cache or workspace shared by a group needs group-readable artifacts; ``pipeline.atomic``
-creates its temporary siblings itself (not with ``tempfile.mkstemp`` / ``mkdtemp``, which are
-private whatever the umask), so the renamed artifact keeps the mode a plain ``open`` gives.
+A DVC cache or workspace shared by a group needs group-readable artifacts;
+``pipeline.runtime.atomic`` creates its temporary siblings itself (not with ``tempfile.mkstemp`` /
+``mkdtemp``, which are private whatever the umask), so the renamed artifact keeps the mode a plain
+``open`` gives.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.atomic import atomic_dir, atomic_path, write_bytes, write_text
+from pipeline.runtime.atomic import atomic_dir, atomic_path, write_bytes, write_text
 
 
 @pytest.fixture

@@ -1,4 +1,4 @@
-"""The benchmark report (pipeline.benchmark): gap closure, goals, tables and figures from
+"""The benchmark report (pipeline.report.study): gap closure, goals, tables and figures from
 hand-made experiment results, and the direction-accuracy metric against a loop reference."""
 
 import json
@@ -6,7 +6,8 @@ import json
 import numpy as np
 import pytest
 
-from pipeline.benchmark import (
+from pipeline.pseudo.quality import direction_accuracy
+from pipeline.report.study import (
     RunSpec,
     gap_closed,
     plot_test_curves,
@@ -14,7 +15,6 @@ from pipeline.benchmark import (
     render_markdown,
     summarise,
 )
-from pipeline.pseudo_metrics import direction_accuracy
 
 CATS = ("car", "chair")
 
@@ -155,7 +155,7 @@ def test_direction_accuracy_matches_loop():
 def test_plan_commands_are_valid_experiments():
     """Every planned experiment has a unique name and a `dvc exp run` line whose overrides
     the config accepts (exp_command validates them against params.yaml)."""
-    from stages.benchmark import ABLATION_FRACTION, REFERENCE, SELF_TRAINING, exp_command, plan
+    from pph.tools.benchmark import ABLATION_FRACTION, REFERENCE, SELF_TRAINING, exp_command, plan
 
     specs = plan()
     names = [s.name for s in specs]
@@ -174,7 +174,7 @@ def test_plan_commands_are_valid_experiments():
 
 
 def test_plane_choice_stats_matches_counting():
-    from pipeline.benchmark import plane_choice_stats
+    from pipeline.report.study import plane_choice_stats
 
     cats = ["car", "car", "chair"]
     plane = [np.array([0, 1, -1, 1]), np.array([1, 1, 2, -1]), np.array([0, 0, 3])]
@@ -191,7 +191,7 @@ def test_runs_are_read_from_experiment_refs(tmp_path, monkeypatch):
     (newest per name) without touching the workspace."""
     import subprocess
 
-    from stages.benchmark import experiment_refs, read_run
+    from pph.tools.benchmark import experiment_refs, read_run
 
     def git(*args):
         subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
@@ -214,7 +214,7 @@ def test_runs_are_read_from_experiment_refs(tmp_path, monkeypatch):
 
 def test_partial_runs_read_only_their_recursions():
     """The 100 % run reproduces evaluate_r0 only; its ref's older reports/r1.. are ignored."""
-    from stages.benchmark import RECURSIONS, plan, recursions_of
+    from pph.tools.benchmark import RECURSIONS, plan, recursions_of
 
     specs = {s.name: s for s in plan()}
     assert recursions_of(specs["bench-f100"]) == ("r0",)

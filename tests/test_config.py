@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from stages.config import Config, ConfigError, load_config, profile_overrides
-from stages.profile import command_for, hydra_value
+from pph.config import Config, ConfigError, load_config, profile_overrides
+from pph.tools.profile import command_for, hydra_value
 
 ROOT = Path(__file__).resolve().parents[1]
 PARAMS = ROOT / "params.yaml"

@@ -1,7 +1,7 @@
 """Beyond one process: 2-rank CPU ``torchrun`` of train, infer and search; separate shards.
 
 On a tiny synthetic dataset (40 train images, 32 x 32), with every stage run as
-``python -m stages.cli`` / ``python -m torch.distributed.run --nproc_per_node 2 -m stages.cli``
+``python -m pph`` / ``python -m torch.distributed.run --nproc_per_node 2 -m pph``
 subprocesses (gloo on 127.0.0.1, a free port per launch):
 
 * ``train`` on 2 ranks is deterministic (identical weights and curve on two runs); it equals,
@@ -46,7 +46,7 @@ def free_port() -> int:
 
 
 def stage_args(stage: str, *args: str, sets: tuple[str, ...] = ()) -> list[str]:
-    argv = ["-m", "stages.cli", stage, "--params", str(PARAMS)]
+    argv = ["-m", "pph", stage, "--params", str(PARAMS)]
     for s in SETS + sets:
         argv += ["--set", s]
     return [*argv, "--no-progress", *args] if stage != "prepare" else [*argv, *args]
@@ -104,8 +104,8 @@ def ground_truth_labels(root: Path) -> None:
     ground-truth planar map, so that the search has planes to score and moves keypoints."""
     from pipeline.data.png import encode_png
     from pipeline.data.prepared import load_prepared
-    from pipeline.data.pseudo_io import read_artifact, write_part
-    from stages.config import load_config
+    from pipeline.pseudo.io import read_artifact, write_part
+    from pph.config import load_config
     from stages.prepare import hulls_for
 
     cfg = load_config(PARAMS, list(SETS))
@@ -151,7 +151,7 @@ def test_search_two_ranks_merge_to_the_single_process_artifact(run):
     part = "data/{}/targets/part-00000.parquet"
     assert same_bytes(run.root / part.format("r1"), run.root / part.format("r1d"))
     assert same_bytes(run.root / "reports/r1/search.json", run.root / "reports/r1d/search.json")
-    from pipeline.data.pseudo_io import read_artifact
+    from pipeline.pseudo.io import read_artifact
 
     table, _ = read_artifact(run.root / "data/r1/targets", "targets")
     moved = [m for row in table.column("moved").to_pylist() for m in row]
@@ -159,7 +159,7 @@ def test_search_two_ranks_merge_to_the_single_process_artifact(run):
 
 
 def test_filter_separate_shards_and_merge(run):
-    from pipeline.data.pseudo_io import staging_dir
+    from pipeline.pseudo.io import staging_dir
 
     out = run.root / "data/r1s/filtered"
     for i in (0, 1):
@@ -175,8 +175,8 @@ def test_filter_separate_shards_and_merge(run):
 
 
 def test_merge_refuses_missing_and_stale_shards(run, tmp_path):
-    from pipeline.data.pseudo_io import merge_shards, read_artifact, staging_dir, write_shard
     from pipeline.errors import DataError
+    from pipeline.pseudo.io import merge_shards, read_artifact, staging_dir, write_shard
 
     table, extra = read_artifact(run.root / "data/r1/filtered", "filtered")
     cols = {name: table.column(name).to_pylist() for name in table.schema.names}
@@ -207,14 +207,20 @@ def emulate_two_ranks(root: Path) -> dict[str, torch.Tensor]:
     forward and backward separately (own BatchNorm batch statistics, own dropout stream
     seeded as rank r), gradients averaged, one optimizer step; running statistics are rank
     0's (DDP broadcasts rank 0's buffers)."""
-    from pipeline import distributed
     from pipeline.data.prepared import load_prepared
-    from pipeline.engine import epoch_batches, lr_at, make_optimizer, scale_unlabeled, to_tensors
-    from pipeline.losses import Criterion, weighted_total
     from pipeline.nets import build_model
-    from pipeline.trainset import labeled_trainset
-    from stages.build import build_model_args, build_train_args
-    from stages.config import load_config
+    from pipeline.runtime import distributed
+    from pipeline.train.engine import (
+        epoch_batches,
+        lr_at,
+        make_optimizer,
+        scale_unlabeled,
+        to_tensors,
+    )
+    from pipeline.train.losses import Criterion, weighted_total
+    from pipeline.train.trainset import labeled_trainset
+    from pph.build import build_model_args, build_train_args
+    from pph.config import load_config
     from stages.prepare import hulls_for
 
     cfg = load_config(PARAMS, list(SETS))
@@ -293,7 +299,7 @@ def test_train_two_ranks_deterministic_and_equal_to_its_emulation(run):
 
 
 def test_shard_positions_rule():
-    from pipeline.distributed import shard_positions
+    from pipeline.runtime.distributed import shard_positions
 
     ids = [f"s{i:02d}" for i in (5, 3, 9, 0, 7, 1, 2)]
     order = sorted(range(len(ids)), key=ids.__getitem__)  # positions in sample_id order

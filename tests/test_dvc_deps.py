@@ -1,13 +1,13 @@
 """dvc.yaml lists exactly the code and the data that each stage uses.
 
-A stage's code is the import closure, within ``pipeline/`` and ``stages/``, of what its cmd
-runs: ``python -m stages.cli <command>`` executes ``stages/cli.py`` (and so the ``stages``
-package), which imports ``stages/<command>.py`` at run time (importlib). Every ``import`` and
+A stage's code is the import closure, within ``pipeline/``, ``pph/`` and ``stages/``, of what its
+cmd runs: ``python -m pph <command>`` executes ``pph/__main__.py`` (and so the ``pph`` package and
+``pph/cli.py``), which imports ``stages/<command>.py`` at run time (importlib). Every ``import`` and
 ``from`` of a module counts, at any depth and also inside functions; importing ``a.b.c`` runs
 ``a/__init__.py`` and ``a/b/__init__.py`` too; ``from pkg import name`` imports the submodule
 ``pkg/name.py`` when there is one, or the one that the lazy ``_EXPORTS`` table of
-``pkg/__init__.py`` names for ``name``. A dep covers a file when it is the file or a folder
-above it. Checked for every stage, foreach stages expanded over params.yaml's ``recursions``:
+``pkg/__init__.py`` names for ``name``. A dep covers a file when it is the file or a folder above
+it. Checked for every stage, foreach stages expanded over params.yaml's ``recursions``:
 
 - every file of the closure is covered by a dep, and every code dep covers a file of the closure
   that no other dep covers (no stale dep, no dep shadowed by a package dep);
@@ -36,8 +36,9 @@ from pathlib import Path
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("pipeline", "stages")
-CLI = "stages.cli"
+PACKAGES = ("pipeline", "pph", "stages")
+CLI = "pph"  # `python -m pph`
+MAIN = "pph.__main__"
 _TEMPLATE = re.compile(r"\$\{([^}]*)\}")
 _LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
@@ -85,7 +86,7 @@ def _module_name(root: Path, file: Path) -> tuple[str, bool]:
 
 @functools.cache
 def imports_of(root: Path, file: Path) -> frozenset[Path]:
-    """Files of ``pipeline``/``stages`` that ``file`` imports anywhere in its body."""
+    """Files of ``pipeline``/``pph``/``stages`` that ``file`` imports anywhere in its body."""
     name, is_pkg = _module_name(root, file)
     package = name if is_pkg else name.rpartition(".")[0]
     found: list[Path] = []
@@ -194,7 +195,7 @@ def covers(dep: str, path: str) -> bool:
 
 
 def command_of(cmd: str) -> tuple[str | None, list[str]]:
-    """The ``stages.cli`` sub-command of a stage's cmd and the arguments after it."""
+    """The ``pph`` sub-command of a stage's cmd and the arguments after it."""
     argv = shlex.split(cmd)
     for i in range(len(argv) - 2):
         if argv[i] == "-m" and argv[i + 1] == CLI:
@@ -247,7 +248,7 @@ def check(root: Path = ROOT, dvc_text: str | None = None) -> list[str]:
         if command is None or not (root / "stages" / f"{command}.py").is_file():
             problems.append(f"{st.name}: cmd does not run `-m {CLI} <command>`: {st.cmd}")
             continue
-        reached = closure(root, [CLI, f"stages.{command}"])
+        reached = closure(root, [MAIN, f"stages.{command}"])
         code = [d for d in st.deps if _is_code(root, d)]
         owners = {f: [d for d in code if covers(d, f)] for f in reached}
         missing = sorted(f for f, ds in owners.items() if not ds)
@@ -325,43 +326,47 @@ def test_every_dep_line_counts():
 
 
 def test_the_check_reads_imports_inside_functions_and_lazy_exports():
-    reached = closure(ROOT, [CLI, "stages.train"])
-    assert "pipeline/numerics.py" in reached or not (ROOT / "pipeline/numerics.py").is_file()
-    assert "pipeline/data/pseudo_io.py" in reached  # imported inside _train
+    reached = closure(ROOT, [MAIN, "stages.train"])
+    assert "pipeline/runtime/numerics.py" in reached and "pph/cli.py" in reached
+    assert "pipeline/pseudo/io.py" in reached  # imported inside _train
     assert "stages/prepare.py" in reached and "pipeline/synth/generator.py" in reached
     assert "pipeline/pseudo/mc.py" in reached  # engine.mc_predict, inside the function
     assert "pipeline/pseudo/search.py" not in reached  # pipeline/pseudo/__init__ is lazy
-    assert "pipeline/pseudo/search.py" in closure(ROOT, ["stages.filter"])  # via pseudolabel
+    assert "pipeline/pseudo/search.py" in closure(ROOT, ["stages.filter"])  # via labelling
 
 
 def test_cli_imports_are_followed_whatever_they_are(tmp_path):
-    """``stages/cli.py``'s own imports (pipeline/numerics.py, say) count for every stage."""
+    """``pph/cli.py``'s own imports (pipeline/runtime/numerics.py, say) count for every stage."""
     for pkg in PACKAGES:
         (tmp_path / pkg).mkdir()
         (tmp_path / pkg / "__init__.py").write_text("")
     (tmp_path / "pipeline" / "pinned.py").write_text("import os\n")
     (tmp_path / "pipeline" / "lib.py").write_text("def f():\n    from pipeline import pinned\n")
-    (tmp_path / "stages" / "cli.py").write_text("from pipeline.lib import f\n")
+    (tmp_path / "pph" / "__main__.py").write_text("from pph.cli import app\n")
+    (tmp_path / "pph" / "cli.py").write_text("from pipeline.lib import f\n")
     (tmp_path / "stages" / "work.py").write_text("import numpy\n")
-    assert closure(tmp_path, [CLI, "stages.work"]) == {
+    assert closure(tmp_path, [MAIN, "stages.work"]) == {
         "pipeline/__init__.py",
         "pipeline/lib.py",
         "pipeline/pinned.py",
+        "pph/__init__.py",
+        "pph/__main__.py",
+        "pph/cli.py",
         "stages/__init__.py",
-        "stages/cli.py",
         "stages/work.py",
     }
 
 
 def test_the_check_names_the_stage_and_each_missing_file():
     text = (ROOT / "dvc.yaml").read_text()
-    broken = text.replace("      - pipeline/metrics.py\n", "", 1)  # baseline's
-    broken = broken.replace("      - stages/common.py\n", "", 1)  # prepare's
+    broken = text.replace("      - pipeline/eval\n", "", 1)  # baseline's
+    broken = broken.replace("      - pph/options.py\n", "", 1)  # prepare's
     problems = check(ROOT, broken)
     assert any(
-        p.startswith("baseline: imports files no dep covers: pipeline/metrics.py") for p in problems
+        p.startswith("baseline: imports files no dep covers: pipeline/eval/__init__.py")
+        for p in problems
     ), problems
-    assert any(p.startswith("prepare: ") and "stages/common.py" in p for p in problems), problems
+    assert any(p.startswith("prepare: ") and "pph/options.py" in p for p in problems), problems
     assert all(p.split(":")[0] in ("prepare", "baseline") for p in problems), problems
 
 
@@ -398,5 +403,5 @@ if __name__ == "__main__":
     for st in load_stages(ROOT):
         cmd = command_of(st.cmd)[0]
         print(f"{st.name} ({cmd}):")
-        for f in sorted(closure(ROOT, [CLI, f"stages.{cmd}"])):
+        for f in sorted(closure(ROOT, [MAIN, f"stages.{cmd}"])):
             print(f"  {f}")

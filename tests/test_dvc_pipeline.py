@@ -23,7 +23,7 @@ from pathlib import Path
 import fixtures_pascal3d as F
 import pytest
 
-from pipeline.evaluation import METRICS
+from pipeline.eval.evaluation import METRICS
 from pipeline.hulls import load_hulls
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -94,7 +94,7 @@ def downstream(repo: Path, stages: set[str]) -> set[str]:
 def repo(tmp_path_factory) -> Path:
     """This working tree in a fresh repository, after the tiny profile's `dvc exp run`."""
     dst = snapshot(tmp_path_factory.mktemp("repro") / "repo")
-    sh(sys.executable, "-m", "stages.profile", "tiny", cwd=dst, timeout=1200)
+    sh(sys.executable, "-m", "pph.tools.profile", "tiny", cwd=dst, timeout=1200)
     return dst
 
 
@@ -126,7 +126,7 @@ def _at(*names: str) -> set[str]:
 @pytest.mark.parametrize(
     "module, direct, stale",
     [
-        # imported by pipeline/pseudolabel.py, hence by filter too; never by training (the lazy
+        # imported by pipeline/pseudo/labelling.py, hence by filter too; never by training (the lazy
         # pipeline/pseudo/__init__.py), so train_r0 and what only follows it stay clean
         (
             "pipeline/pseudo/search.py",
@@ -134,7 +134,7 @@ def _at(*names: str) -> set[str]:
             _at("filter", "search", "train", "evaluate") | {"infer@r2", "infer@r3", "report"},
         ),
         (
-            "pipeline/evaluation.py",
+            "pipeline/eval/evaluation.py",
             {"baseline", "evaluate_r0", "report"} | _at("evaluate"),
             {"baseline", "evaluate_r0", "report"} | _at("evaluate"),
         ),

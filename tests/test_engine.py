@@ -5,8 +5,15 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from pipeline.engine import TrainArgs, TrainSet, epoch_batches, make_optimizer, mc_predict, train
 from pipeline.nets import ModelArgs, build_model
+from pipeline.train.engine import (
+    TrainArgs,
+    TrainSet,
+    epoch_batches,
+    make_optimizer,
+    mc_predict,
+    train,
+)
 
 K, S = 12, 5
 

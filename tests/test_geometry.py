@@ -7,7 +7,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from pipeline.geometry import (
+from pipeline.ops.geometry import (
     hat,
     random_rotations,
     random_rotations_about_z,

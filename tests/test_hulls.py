@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "stages.cli", *args],
+        [sys.executable, "-m", "pph", *args],
         cwd=ROOT,
         capture_output=True,
         text=True,

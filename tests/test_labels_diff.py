@@ -15,11 +15,11 @@ import pytest
 from typer.testing import CliRunner
 
 from pipeline.data.png import encode_png
-from pipeline.data.pseudo_io import read_artifact, write_part
 from pipeline.errors import DataError
 from pipeline.hulls import load_hulls
-from pipeline.labels_diff import LabelsVersion, as_dict, diff_labels, format_table
-from stages.labels import app
+from pipeline.pseudo.diff import LabelsVersion, as_dict, diff_labels, format_table
+from pipeline.pseudo.io import read_artifact, write_part
+from pph.tools.labels import app
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZE = 16
@@ -125,7 +125,7 @@ def run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
 
 
 def pph(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return run([sys.executable, "-m", "stages.cli", *args], cwd)
+    return run([sys.executable, "-m", "pph", *args], cwd)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -5,7 +5,8 @@ import math
 import pytest
 import torch
 
-from pipeline.losses import (
+from pipeline.nets import PPHOutputs
+from pipeline.train.losses import (
     Criterion,
     LossWeights,
     Targets,
@@ -13,7 +14,6 @@ from pipeline.losses import (
     pseudo_huber,
     weighted_total,
 )
-from pipeline.nets import PPHOutputs
 
 torch.set_num_threads(1)
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.metrics import (
+from pipeline.eval.metrics import (
     aggregate_per_category,
     confusion_matrix,
     iou_per_class,

@@ -7,12 +7,12 @@ import math
 import pytest
 import torch
 
-from pipeline.geometry import rotate_points, so3_exp_map
-from pipeline.losses import Criterion, LossWeights, Targets, weighted_total
 from pipeline.nets import ModelArgs, build_backbone, build_model
 from pipeline.nets.coordconv import CoordConv2d, coordinate_channels
 from pipeline.nets.lifter import C3DPOLifter
 from pipeline.nets.transformer import sine_position_encoding
+from pipeline.ops.geometry import rotate_points, so3_exp_map
+from pipeline.train.losses import Criterion, LossWeights, Targets, weighted_total
 
 torch.set_num_threads(1)
 

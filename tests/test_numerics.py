@@ -1,7 +1,7 @@
-"""The CPU-numerics pin (``pipeline.numerics``): every stage process runs AVX2 kernels.
+"""The CPU-numerics pin (``pipeline.runtime.numerics``): every stage process runs AVX2 kernels.
 
 In-process: the switches and the mode variable. In subprocesses started as the stages are
-(``stages.cli`` imported first): torch's dispatch, oneDNN's JIT and numpy's SIMD dispatch
+(``pph.cli`` imported first): torch's dispatch, oneDNN's JIT and numpy's SIMD dispatch
 really run at AVX2 even when the shell asks for AVX-512, and ``PPH_NUMERICS=native`` lifts it.
 """
 
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.numerics import AVX2_ENV, MODE_VAR, numerics_mode, pin_cpu_numerics
+from pipeline.runtime.numerics import AVX2_ENV, MODE_VAR, numerics_mode, pin_cpu_numerics
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -35,7 +35,7 @@ needs_avx2 = pytest.mark.skipif("avx2" not in _cpu_flags(), reason="CPU without 
 PROBE = """
 import json, os, sys
 sys.argv = ["pph", "hulls"]
-import stages.cli  # noqa: F401  (pins, as `python -m stages.cli` does)
+import pph.cli  # noqa: F401  (pins, as `python -m pph` does)
 import numpy, torch
 from numpy._core._multiarray_umath import __cpu_features__ as npf
 x = torch.randn(2, 3, 9, 9, requires_grad=True)

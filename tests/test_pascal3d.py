@@ -26,7 +26,7 @@ from pipeline.data.pascal3d import (
 from pipeline.data.prepared import load_prepared, write_prepared
 from pipeline.data.split import choose_labeled
 from pipeline.errors import DataError
-from pipeline.evaluation import evaluate
+from pipeline.eval.evaluation import evaluate
 from pipeline.hulls import CategoryHull, check_hulls, load_hulls
 from pipeline.hulls.templates import write_templates
 
@@ -37,7 +37,7 @@ SIZE = 64
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "stages.cli", *args], cwd=ROOT,
+    return subprocess.run([sys.executable, "-m", "pph", *args], cwd=ROOT,
                           capture_output=True, text=True, timeout=120)
 
 
@@ -113,7 +113,7 @@ def test_cli_hulls_check_with_templates(tmp_path):
     sub-app, invoked in-process: a fresh ``pph`` process spends seconds importing torch)."""
     from typer.testing import CliRunner
 
-    from stages.hulls import app
+    from pph.tools.hulls import app
 
     runner = CliRunner()
     h = load_hulls("pascal3d")  # the fine set shares the templates (same keypoints)

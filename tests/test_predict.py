@@ -12,11 +12,11 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from pipeline.coords import points3d_to_pixels, to_pixels
 from pipeline.data.prepared import load_prepared
-from pipeline.engine import predict as engine_predict
+from pipeline.ops.coords import points3d_to_pixels, to_pixels
 from pipeline.predict import PredictionResult, load_model, read_image, window_for
-from pipeline.trainset import class_masks
+from pipeline.train.engine import predict as engine_predict
+from pipeline.train.trainset import class_masks
 
 N = 4
 
@@ -142,7 +142,7 @@ def _cli(pipe, tmp_path: Path, *args: str) -> subprocess.CompletedProcess:
     argv = [
         sys.executable,
         "-m",
-        "stages.cli",
+        "pph",
         "predict",
         *args,
         "--model",

@@ -24,7 +24,7 @@ def prepare(out: Path, *extra: str) -> subprocess.CompletedProcess:
         [
             sys.executable,
             "-m",
-            "stages.cli",
+            "pph",
             "prepare",
             "--params",
             str(ROOT / "params.yaml"),
@@ -113,7 +113,7 @@ def test_show_writes_a_grid(prepared, tmp_path):
         [
             sys.executable,
             "-m",
-            "stages.cli",
+            "pph",
             "show",
             "--params",
             str(ROOT / "params.yaml"),

@@ -1,4 +1,4 @@
-"""Tests of pipeline.raster against a per-pixel reference, cv2.fillPoly and hand-made cases."""
+"""Tests of pipeline.ops.raster against a per-pixel reference, cv2.fillPoly and hand-made cases."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from pipeline.raster import (
+from pipeline.ops.raster import (
     PlanarMaps,
     planar_map_to_labels,
     plane_depth_coefficients,

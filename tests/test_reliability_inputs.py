@@ -2,7 +2,7 @@
 file or field and what was expected, never a traceback, and writes no output. Security:
 checkpoints and YAML are loaded safely and nothing is fetched from the network.
 
-Each case runs the real command (``python -m stages.cli ...``) in a subprocess on inputs
+Each case runs the real command (``python -m pph ...``) in a subprocess on inputs
 derived from the session's tiny pipeline (``tests/conftest.py``).
 """
 
@@ -26,11 +26,11 @@ from test_search import slow_search  # reference search
 
 from pipeline.data.parquet import read_table, write_table
 from pipeline.data.png import encode_png
-from pipeline.data.pseudo_io import read_artifact, write_part
 from pipeline.hulls import dump_hulls, load_hulls
+from pipeline.ops.raster import render_planar_maps
+from pipeline.pseudo.io import read_artifact, write_part
 from pipeline.pseudo.search import draw_noise, search_pseudo_targets
 from pipeline.pseudo.welch import welch_t_test
-from pipeline.raster import render_planar_maps
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -267,7 +267,7 @@ def tvmonitor_hulls() -> dict:
 
 
 def hulls_check(tiny, path: Path):
-    return subprocess.run([sys.executable, "-m", "stages.cli", "hulls", "check", str(path)],
+    return subprocess.run([sys.executable, "-m", "pph", "hulls", "check", str(path)],
                           cwd=path.parent, env=tiny.env, capture_output=True, text=True,
                           timeout=120)
 
@@ -384,7 +384,7 @@ def test_yaml_python_tags_are_refused(tiny, tmp_path, kind):
 def test_prepare_and_train_run_with_the_network_blocked(tiny):
     logged = tiny.offline_log.read_text().splitlines()
     for stage in ("prepare", "train", "infer", "filter", "search"):
-        assert f"-m stages.cli {stage}" in logged  # the fixture's stages ran under the block
+        assert f"-m pph {stage}" in logged  # the fixture's stages ran under the block
     probe = subprocess.run(
         [sys.executable, "-c", "import urllib.request; urllib.request.urlopen("
          "'http://example.com', timeout=5)"],

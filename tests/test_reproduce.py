@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pipeline.reproduce import (
+from pipeline.report.reproduce import (
     Moved,
     flatten,
     moved_figures,
@@ -115,7 +115,7 @@ def committed_repo(tmp_path: Path) -> Path:
 
 
 def _reproduce(repo: Path, *args: str) -> subprocess.CompletedProcess:
-    return _sh(sys.executable, "-m", "stages.cli", "reproduce", *args, cwd=repo)
+    return _sh(sys.executable, "-m", "pph", "reproduce", *args, cwd=repo)
 
 
 def test_reproduce_passes_on_committed_results(committed_repo):

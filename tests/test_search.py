@@ -6,13 +6,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from pipeline.ops.raster import render_planar_maps
 from pipeline.pseudo.search import (
     SearchResult,
     draw_noise,
     search_pseudo_targets,
     sigma_to_px,
 )
-from pipeline.raster import render_planar_maps
 
 H = W = 64
 UNC = 255

@@ -1,4 +1,4 @@
-"""Iterated search (``search.n_rounds``) in :func:`pipeline.pseudolabel.search_targets`: one
+"""Iterated search (``search.n_rounds``) in :func:`pipeline.pseudo.labelling.search_targets`: one
 round is the single-step search with the per-sample noise stream; R rounds equal R chained
 single-step calls (slow reference); more rounds bring targets closer to the truth."""
 
@@ -6,9 +6,9 @@ import numpy as np
 
 from pipeline.data.split import category_rng
 from pipeline.hulls import HullSet, load_hulls
+from pipeline.ops.raster import render_planar_maps
+from pipeline.pseudo.labelling import search_targets
 from pipeline.pseudo.search import draw_noise, search_pseudo_targets
-from pipeline.pseudolabel import search_targets
-from pipeline.raster import render_planar_maps
 
 H = W = 64
 

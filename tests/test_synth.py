@@ -12,7 +12,7 @@ from scipy import stats
 from scipy.spatial import procrustes
 
 from pipeline.hulls import check_hulls, load_hulls
-from pipeline.raster import render_planar_maps
+from pipeline.ops.raster import render_planar_maps
 from pipeline.synth import appearance, camera, templates
 from pipeline.synth.generator import SynthConfig, generate, generate_mixed, visibility_from_depth
 

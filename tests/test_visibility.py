@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from pipeline.ops.raster import render_planar_maps
 from pipeline.pseudo.agreement import UNCERTAIN, PseudoLabels, make_pseudo_labels
 from pipeline.pseudo.mc import MCResult
 from pipeline.pseudo.visibility import VisibilityResult, estimate_visibility
-from pipeline.raster import render_planar_maps
 
 H = W = 48
 # Cube corners i = 4x + 2y + z (bits), faces as ordered quads.

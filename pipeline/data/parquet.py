@@ -15,8 +15,8 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pipeline.atomic import atomic_path
 from pipeline.errors import DataError
+from pipeline.runtime.atomic import atomic_path
 
 COMPRESSION = "zstd"
 
@@ -47,7 +47,9 @@ def read_table(
         table = pq.read_table(path)
     except (pa.ArrowInvalid, pa.ArrowException, OSError) as exc:
         msg = str(exc).splitlines()[0][:160]
-        raise DataError(f"{path}: not a readable Parquet file (truncated or corrupted: {msg})") from None
+        raise DataError(
+            f"{path}: not a readable Parquet file (truncated or corrupted: {msg})"
+        ) from None
     meta = table.schema.metadata or {}
     got = meta.get(b"pph.schema", b"").decode()
     if got != schema_name:

@@ -36,15 +36,14 @@ way C3DPO's loader does it: every side moved out by ``(bbox_enlarge - 1)`` times
 ``bbox_kp_visibility``). This box is not the crop: along the longer bbox side the crop is
 tighter, so a visible keypoint may lie slightly outside the network image.
 
-Ground-truth segmentation (labeled and test samples alike) from the 2D keypoints and the
-visibility only, never from ``kp_loc_3d``. Per keypoint of the class: *seen* when visible (as
-above) and inside the crop; *truncated* when outside the C3DPO box, the crop or the source
-image (its visibility says nothing about occlusion); *occluded* when defined and neither.
-Per plane of the hull: *drawn* when all its vertices are defined (planes with an undefined
-vertex, e.g. the round top of a rectangular table, do not exist for the sample and cover
-nothing); *visible* when drawn, none of its vertices is occluded and at least one is seen.
-Each drawn plane's 2D polygon is filled (even-odd rule, :func:`pipeline.raster.render_planar_maps`
-masks, no depth). A pixel is then
+Ground-truth segmentation (labeled and test samples alike) from the 2D keypoints and the visibility
+only, never from ``kp_loc_3d``. Per keypoint of the class: *seen* when visible (as above) and inside
+the crop; *truncated* when outside the C3DPO box, the crop or the source image (its visibility says
+nothing about occlusion); *occluded* when defined and neither. Per plane of the hull: *drawn* when
+all its vertices are defined (planes with an undefined vertex, e.g. the round top of a rectangular
+table, do not exist for the sample and cover nothing); *visible* when drawn, none of its vertices is
+occluded and at least one is seen. Each drawn plane's 2D polygon is filled (even-odd rule,
+:func:`pipeline.ops.raster.render_planar_maps` masks, no depth). A pixel is then
 
 - the plane's class (global plane ``p`` -> ``p + 1``) where exactly one visible plane covers it
   and the pixel shows the source image;
@@ -77,11 +76,12 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from pipeline import UNCERTAIN
 from pipeline.data.prepared import CategoryRecords
 from pipeline.data.split import choose_labeled
 from pipeline.errors import DataError, UserError
 from pipeline.hulls import CategoryHull, HullSet
-from pipeline.raster import render_planar_maps
+from pipeline.ops.raster import render_planar_maps
 
 __all__ = [
     "P3D_CLASSES",
@@ -99,11 +99,20 @@ __all__ = [
 
 # C3DPO's class order (dataset_configs.P3D_NUM_KEYPOINTS), the order of the 124-vector.
 P3D_CLASSES = (
-    "aeroplane", "car", "tvmonitor", "sofa", "motorbike", "diningtable", "chair", "bus",
-    "bottle", "boat", "bicycle", "train",
+    "aeroplane",
+    "car",
+    "tvmonitor",
+    "sofa",
+    "motorbike",
+    "diningtable",
+    "chair",
+    "bus",
+    "bottle",
+    "boat",
+    "bicycle",
+    "train",
 )
 PATH_FIELDS = ("image_path", "file_name")
-IGNORE = 255
 MISSING_LISTED = 5  # missing images named in the error / report line
 
 
@@ -177,7 +186,7 @@ def _load_json(path: Path) -> list:
         data = data["data"]
     if not isinstance(data, list):
         raise DataError(
-            f"{path}: expected {{\"dataset\": ..., \"data\": [entries]}} or a list of entries, "
+            f'{path}: expected {{"dataset": ..., "data": [entries]}} or a list of entries, '
             f"got {_describe(data)}"
         )
     return data
@@ -192,8 +201,9 @@ def read_entries(path: str | Path) -> list[Pascal3DEntry]:
     for i, entry in enumerate(data):
         where = f"{path}: entry {i}"
         if not isinstance(entry, dict):
-            raise DataError(f"{where}: expected an object with kp_loc, kp_vis, ..., got "
-                            f"{_describe(entry)}")
+            raise DataError(
+                f"{where}: expected an object with kp_loc, kp_vis, ..., got {_describe(entry)}"
+            )
         if n_global is None:
             cm = entry.get("class_mask")
             n_global = len(cm) if isinstance(cm, list) and cm else 124
@@ -208,22 +218,32 @@ def read_entries(path: str | Path) -> list[Pascal3DEntry]:
             raise DataError(f"{where}: missing field p3d_info (an object with p3d_class, bbox)")
         category = info.get("p3d_class")
         if not isinstance(category, str) or not category:
-            raise DataError(f"{where}: field p3d_info.p3d_class: expected a class name, got "
-                            f"{category!r}")
+            raise DataError(
+                f"{where}: field p3d_info.p3d_class: expected a class name, got {category!r}"
+            )
         bbox = _array(info, "bbox", (4,), f"{where}: p3d_info", mask=False)
         if not (np.all(np.isfinite(bbox)) and bbox[2] > 0 and bbox[3] > 0):
-            raise DataError(f"{where}: field p3d_info.bbox: expected [x, y, w, h] with w, h > 0, "
-                            f"got {bbox.tolist()}")
+            raise DataError(
+                f"{where}: field p3d_info.bbox: expected [x, y, w, h] with w, h > 0, "
+                f"got {bbox.tolist()}"
+            )
         image = next((entry[f] for f in PATH_FIELDS if f in entry), None)
         if not isinstance(image, str) or not image:
-            raise DataError(f"{where}: missing field image_path (or file_name): expected the "
-                            f"image path relative to the image root, got {image!r}")
+            raise DataError(
+                f"{where}: missing field image_path (or file_name): expected the "
+                f"image path relative to the image root, got {image!r}"
+            )
         both = class_mask & kp_defined
         if not (np.all(np.isfinite(kp_loc[both])) and np.all(np.isfinite(kp_loc_3d[both]))):
-            raise DataError(f"{where}: field kp_loc/kp_loc_3d: expected finite values for the "
-                            "defined keypoints of the class")
-        entries.append(Pascal3DEntry(i, category, image, kp_loc, kp_vis, kp_loc_3d, class_mask,
-                                     kp_defined, bbox))
+            raise DataError(
+                f"{where}: field kp_loc/kp_loc_3d: expected finite values for the "
+                "defined keypoints of the class"
+            )
+        entries.append(
+            Pascal3DEntry(
+                i, category, image, kp_loc, kp_vis, kp_loc_3d, class_mask, kp_defined, bbox
+            )
+        )
     return entries
 
 
@@ -267,15 +287,21 @@ def resolve_image_path(root: Path, rel: str, where: str) -> Path:
     """The image file ``rel`` under the resolved ``root``; refuses paths that leave it."""
     p = Path(rel)
     if p.is_absolute() or p.drive:
-        raise DataError(f"{where}: field image_path: absolute path {rel!r} refused; expected a "
-                        f"path relative to the image root {root}")
+        raise DataError(
+            f"{where}: field image_path: absolute path {rel!r} refused; expected a "
+            f"path relative to the image root {root}"
+        )
     if ".." in p.parts:
-        raise DataError(f"{where}: field image_path: {rel!r} contains '..'; expected a path "
-                        f"inside the image root {root}")
+        raise DataError(
+            f"{where}: field image_path: {rel!r} contains '..'; expected a path "
+            f"inside the image root {root}"
+        )
     resolved = (root / p).resolve()
     if not resolved.is_relative_to(root):
-        raise DataError(f"{where}: field image_path: {rel!r} resolves outside the image root "
-                        f"{root} (to {resolved}); refused")
+        raise DataError(
+            f"{where}: field image_path: {rel!r} resolves outside the image root "
+            f"{root} (to {resolved}); refused"
+        )
     return resolved
 
 
@@ -287,8 +313,10 @@ def _read_image(path: Path, where: str, rel: str) -> np.ndarray:
         raise DataError(f"{where}: field image_path: cannot read {rel} ({exc.strerror})") from None
     image = cv2.imdecode(raw, cv2.IMREAD_COLOR) if raw.size else None
     if image is None:
-        raise DataError(f"{where}: field image_path: {rel} is not a readable image "
-                        "(corrupt or not an image file)")
+        raise DataError(
+            f"{where}: field image_path: {rel} is not a readable image "
+            "(corrupt or not an image file)"
+        )
     return np.ascontiguousarray(image[..., ::-1])
 
 
@@ -408,14 +436,19 @@ def segmentation_from_keypoints(
     height, width = inside_image.shape
     drawn, visible = plane_visibility(cat, defined, seen, truncated)
     maps = render_planar_maps(
-        keypoints_2d[None].astype(np.float64), np.zeros((1, cat.num_keypoints)),
-        cat.local_planes(), height, width, valid=defined[None].astype(bool), return_masks=True,
+        keypoints_2d[None].astype(np.float64),
+        np.zeros((1, cat.num_keypoints)),
+        cat.local_planes(),
+        height,
+        width,
+        valid=defined[None].astype(bool),
+        return_masks=True,
     )
     masks = maps.masks[0]  # (s_z, H, W) full masks, no occlusion
     covered = masks[drawn].any(0)
     n_visible = masks[visible].sum(0)
     labels = np.zeros((height, width), np.uint8)
-    labels[covered] = IGNORE
+    labels[covered] = UNCERTAIN
     if visible.any():
         which = np.flatnonzero(visible)[np.argmax(masks[visible], axis=0)]  # first covering
         single = (n_visible == 1) & inside_image
@@ -531,9 +564,22 @@ def pascal3d_records(
     for category, group in by_class.items():
         if not group:
             continue
-        records.append(_class_records(hulls, category, group, indices[category], paths, split,
-                                      image_size, bbox_enlarge, labeled_fraction, seed, json_path,
-                                      bar))
+        records.append(
+            _class_records(
+                hulls,
+                category,
+                group,
+                indices[category],
+                paths,
+                split,
+                image_size,
+                bbox_enlarge,
+                labeled_fraction,
+                seed,
+                json_path,
+                bar,
+            )
+        )
     bar.close()
     return records
 
@@ -576,8 +622,11 @@ def _class_records(
         height, width = source.shape[:2]
         in_box = c3dpo_box_visibility(src2, e.bbox, enlarge)
         in_crop = np.all((net2 >= -0.5) & (net2 < size - 0.5), axis=1)
-        in_image = (src2[:, 0] >= -0.5) & (src2[:, 0] < width - 0.5) & (src2[:, 1] >= -0.5) & (
-            src2[:, 1] < height - 0.5
+        in_image = (
+            (src2[:, 0] >= -0.5)
+            & (src2[:, 0] < width - 0.5)
+            & (src2[:, 1] >= -0.5)
+            & (src2[:, 1] < height - 0.5)
         )
         visible = e.kp_vis[idx] & defined & in_box
         truncated = defined & ~(in_box & in_crop & in_image)

@@ -11,7 +11,9 @@ from pipeline.errors import DataError
 def encode_png(array: np.ndarray) -> bytes:
     """PNG bytes of an RGB ``(H, W, 3)`` or single-channel ``(H, W)`` uint8 array."""
     if array.dtype != np.uint8 or array.ndim not in (2, 3):
-        raise ValueError(f"encode_png: expected uint8 (H, W) or (H, W, 3), got {array.dtype} {array.shape}")
+        raise ValueError(
+            f"encode_png: expected uint8 (H, W) or (H, W, 3), got {array.dtype} {array.shape}"
+        )
     img = array[..., ::-1] if array.ndim == 3 else array  # OpenCV stores BGR
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(img), [cv2.IMWRITE_PNG_COMPRESSION, 6])
     if not ok:  # pragma: no cover - cv2 failure
@@ -37,5 +39,7 @@ def decode_png(data: bytes, channels: int, shape: tuple[int, int], where: str) -
     elif img.ndim != 2:
         raise DataError(f"{where}: expected a single-channel label PNG, got shape {img.shape}")
     if img.shape[:2] != tuple(shape):
-        raise DataError(f"{where}: expected image size {shape[1]}x{shape[0]}, got {img.shape[1]}x{img.shape[0]}")
+        raise DataError(
+            f"{where}: expected image size {shape[1]}x{shape[0]}, got {img.shape[1]}x{img.shape[0]}"
+        )
     return np.ascontiguousarray(img)

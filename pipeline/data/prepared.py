@@ -174,23 +174,45 @@ def load_prepared(path: str | Path, hulls: HullSet) -> PreparedData:
         cat = cols["category"][i]
         sid = cols["sample_id"][i]
         if cat not in hulls.categories:
-            raise DataError(f"{path}: row {sid}: field category: {cat!r} is not in hull set {hulls.name!r}")
+            raise DataError(
+                f"{path}: row {sid}: field category: {cat!r} is not in hull set {hulls.name!r}"
+            )
         sl = hulls.keypoint_slice(cat)
         kz = sl.stop - sl.start
         a2, a3 = cols["keypoints_2d"][i], cols["keypoints_3d"][i]
-        if len(a2) != 2 * kz or len(a3) != 3 * kz or len(cols["visibility"][i]) != kz or len(cols["defined"][i]) != kz:
-            raise DataError(f"{path}: row {sid}: keypoint arrays do not have {kz} keypoints of {cat}")
+        if (
+            len(a2) != 2 * kz
+            or len(a3) != 3 * kz
+            or len(cols["visibility"][i]) != kz
+            or len(cols["defined"][i]) != kz
+        ):
+            raise DataError(
+                f"{path}: row {sid}: keypoint arrays do not have {kz} keypoints of {cat}"
+            )
         kp2[i, sl] = np.asarray(a2, np.float32).reshape(kz, 2)
         kp3[i, sl] = np.asarray(a3, np.float32).reshape(kz, 3)
         vis[i, sl] = cols["visibility"][i]
         dfn[i, sl] = cols["defined"][i]
-        images[i] = decode_png(cols["image_png"][i], 3, (size, size), f"{path}: row {sid}: image_png")
-        seg[i] = decode_png(cols["segmentation_png"][i], 1, (size, size), f"{path}: row {sid}: segmentation_png")
+        images[i] = decode_png(
+            cols["image_png"][i], 3, (size, size), f"{path}: row {sid}: image_png"
+        )
+        seg[i] = decode_png(
+            cols["segmentation_png"][i], 1, (size, size), f"{path}: row {sid}: segmentation_png"
+        )
         cat_index[i] = hulls.category_index(cat)
     if not (np.all(np.isfinite(kp2)) and np.all(np.isfinite(kp3))):
         raise DataError(f"{path}: keypoints_2d/keypoints_3d: non-finite values")
     return PreparedData(
-        cols["sample_id"], cols["category"], cat_index, cols["split"],
-        np.asarray(cols["is_labeled"], bool), images, kp2, vis, dfn, kp3, seg,
+        cols["sample_id"],
+        cols["category"],
+        cat_index,
+        cols["split"],
+        np.asarray(cols["is_labeled"], bool),
+        images,
+        kp2,
+        vis,
+        dfn,
+        kp3,
+        seg,
         np.asarray(cols["pixel_scale"], np.float32),
     )

@@ -42,7 +42,12 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from pipeline.geometry import random_rotations, random_rotations_about_z, rotate_points, so3_exp_map
+from pipeline.ops.geometry import (
+    random_rotations,
+    random_rotations_about_z,
+    rotate_points,
+    so3_exp_map,
+)
 
 
 class LifterOutputs(NamedTuple):

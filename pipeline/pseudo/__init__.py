@@ -1,7 +1,7 @@
 """Pseudo-label generation (paper section "Pseudo-label Generation and Semi-supervised Learning").
 
 Conventions for the whole package: keypoints are row vectors, 2D ``(B, K, 2)`` in pixels (OpenCV
-pixel centres, as in :mod:`pipeline.raster`) and 3D ``(B, K, 3)`` with x-y in the same pixel
+pixel centres, as in :mod:`pipeline.ops.raster`) and 3D ``(B, K, 3)`` with x-y in the same pixel
 frame and z a depth (smaller = closer), with ``(B, K)`` bool masks beside them. Each call works on
 **one category**: ``planes`` ``(P, V)`` holds that category's local keypoint indices (-1 padded)
 and local plane ``p`` is segmentation class ``class_offset + p + 1`` (``class_offset`` = number of

@@ -27,13 +27,13 @@ from typing import NamedTuple
 
 import numpy as np
 
+from pipeline import UNCERTAIN
+from pipeline.ops.raster import render_planar_maps
 from pipeline.pseudo.mc import MCResult
 from pipeline.pseudo.visibility import check_category_planes, class_map
-from pipeline.raster import render_planar_maps
 
 __all__ = ["UNCERTAIN", "PseudoLabels", "make_pseudo_labels"]
 
-UNCERTAIN = 255
 
 
 class PseudoLabels(NamedTuple):

@@ -25,11 +25,12 @@ from typing import NamedTuple
 
 import numpy as np
 
+from pipeline import UNCERTAIN
 from pipeline.pseudo.welch import welch_t_test
 
 __all__ = ["MCResult", "mc_certainty"]
 
-MAX_CLASSES = 255  # class ids must fit uint8 below the 'uncertain' value 255
+MAX_CLASSES = UNCERTAIN  # class ids must fit uint8 below the 'uncertain' value 255
 
 
 class MCResult(NamedTuple):

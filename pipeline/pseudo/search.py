@@ -31,8 +31,8 @@ lists ``i`` of the candidate's position of ``i`` (``Y_i`` for ``q = 0``, ``Y_i +
 ``Y_i`` itself where ``P_hat_i`` is empty. Keypoints whose planes all lack certain pixels are
 therefore never moved, and without any certain pixel the targets are the predictions.
 
-Fast path: all ``B * (n_Q + 1)`` maps in one :func:`pipeline.raster.render_planar_maps` call, the
-IoU counts of every (map, plane) pair in one single-threaded numba pass over the pixels (a
+Fast path: all ``B * (n_Q + 1)`` maps in one :func:`pipeline.ops.raster.render_planar_maps`
+call, the IoU counts of every (map, plane) pair in one single-threaded numba pass over the pixels (a
 ``np.bincount`` over (map, plane) keys did the same but cost ~2.5 ms per sample at n_Q = 32,
 64 x 64, more than the whole fillPoly floor; the kernel ~0.3 ms), and eqs. 6-8 as numpy array
 operations; no Python loop over samples, candidates, planes or keypoints.
@@ -45,12 +45,12 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from pipeline import UNCERTAIN
+from pipeline.ops.raster import render_planar_maps
 from pipeline.pseudo.visibility import check_category_planes
-from pipeline.raster import render_planar_maps
 
 __all__ = ["SearchResult", "draw_noise", "search_pseudo_targets", "sigma_to_px"]
 
-UNCERTAIN = 255  # same value as pipeline.pseudo.agreement.UNCERTAIN
 _UNCERTAIN_LOCAL = -(1 << 40)  # below every certain label's local index (-1 - class_offset)
 
 

@@ -4,7 +4,7 @@ One call handles one category: ``planes`` ``(P, V)`` are its local keypoint indi
 and local plane ``p`` is segmentation class ``class_offset + p + 1`` (background 0).
 
 The predicted 3D keypoints ``(B, K, 3)`` must already be in the image's pixel frame: x, y their
-orthographic projection in pixels (OpenCV centres, see ``pipeline.raster``) and z a depth
+orthographic projection in pixels (OpenCV centres, see ``pipeline.ops.raster``) and z a depth
 (smaller = closer; any unit). For each of the two depth directions ``d = +1`` (as predicted)
 and ``d = -1`` (reversed, ``z -> -z``) the hull is rendered with depths ``d * z``:
 
@@ -26,7 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from pipeline.raster import render_planar_maps
+from pipeline.ops.raster import render_planar_maps
 
 __all__ = ["VisibilityResult", "check_category_planes", "class_map", "estimate_visibility"]
 

@@ -9,7 +9,7 @@ Conventions (they hold for every function in this module):
   K and the keypoint order are those of the hull set's category.
 * ``segmentation (N, H, W)`` uint8 holds *global* classes: 0 background, global plane p is
   class p + 1 (``hulls.plane_slice(category).start + local plane + 1``), from the z-buffered
-  planar map of :func:`pipeline.raster.render_planar_maps` (every plane drawn, front-most wins).
+  planar map of :func:`pipeline.ops.raster.render_planar_maps` (every plane drawn, front-most wins).
 * Visibility (a depth test against the rendered z-buffer): keypoint k at (x, y, z) is visible
   iff it lies inside the image (``-0.5 <= x < W - 0.5`` and the same for y) and at least one of
   the (up to) four pixel centres around it -- columns ``floor(x)`` and ``floor(x) + 1``, rows
@@ -33,7 +33,7 @@ from typing import Any, NamedTuple
 import cv2
 import numpy as np
 
-from pipeline.raster import render_planar_maps
+from pipeline.ops.raster import render_planar_maps
 from pipeline.synth import appearance, camera, templates
 
 __all__ = ["SynthConfig", "SynthSamples", "generate", "generate_mixed", "visibility_from_depth"]

@@ -1,0 +1,108 @@
+"""The five reported metrics on a set of predictions (C3DPO's protocol, paper's Tables 1/3).
+
+Keypoints scored: every *defined* keypoint of the sample's category (visible or not) for
+MPJPE, Stress and ``l2_all``; defined and visible ones for ``l2_vis``. Units: source-image
+pixels (network pixels times the sample's ``pixel_scale``). ``miou``: per category, the mean
+IoU over that category's classes (its planes and the background) on its own samples' pixels.
+Every metric is averaged per category, then unweighted over categories.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.data.prepared import PreparedData
+from pipeline.eval import metrics
+from pipeline.hulls import HullSet
+
+METRICS = ("mpjpe", "stress", "l2_all", "l2_vis", "miou")
+
+
+def _clean(d: dict) -> dict:
+    """NaN -> None so the JSON is valid and a missing value is visible."""
+
+    def fix(v: float) -> float | None:
+        return None if v is None or np.isnan(v) else round(float(v), 6)
+
+    return {
+        "mean": fix(d["mean"]),
+        "per_category": {k: fix(v) for k, v in d["per_category"].items()},
+    }
+
+
+def segmentation_miou(pred: np.ndarray, data: PreparedData, hulls: HullSet) -> dict:
+    per_cat = {}
+    for ci, cat in enumerate(hulls.category_names):
+        rows = data.category_index == ci
+        if not rows.any():
+            continue
+        conf = metrics.confusion_matrix(pred[rows], data.segmentation[rows], hulls.num_classes)
+        sl = hulls.plane_slice(cat)
+        classes = [0, *range(sl.start + 1, sl.stop + 1)]
+        per_cat[cat] = metrics.miou_from_confusion(conf, classes)
+    vals = [v for v in per_cat.values() if not np.isnan(v)]
+    return {"mean": float(np.mean(vals)) if vals else float("nan"), "per_category": per_cat}
+
+
+def evaluate(
+    keypoints_2d_px: np.ndarray,
+    keypoints_3d_px: np.ndarray,
+    segmentation: np.ndarray | None,
+    data: PreparedData,
+    hulls: HullSet,
+) -> dict:
+    """Metrics of predictions ``(N, K, 2)`` / ``(N, K, 3)`` (network pixels) against ``data``.
+
+    Returns ``{metric: {"mean": x, "per_category": {...}}, "n_samples": N}``; ``miou`` is None
+    when there is no segmentation (the 100 %-label model).
+    """
+    scale = data.pixel_scale.astype(np.float64)[:, None, None]
+    pred2, gt2 = keypoints_2d_px * scale, data.keypoints_2d * scale
+    pred3, gt3 = keypoints_3d_px * scale, data.keypoints_3d * scale
+    dfn = data.defined
+    per_sample = {
+        "mpjpe": metrics.mpjpe(pred3, gt3, dfn, flip=True),
+        "stress": metrics.stress(pred3, gt3, dfn),
+        "l2_all": metrics.l2_2d(pred2, gt2, dfn),
+        "l2_vis": metrics.l2_2d(pred2, gt2, dfn & data.visibility),
+    }
+    out: dict = {
+        k: _clean(metrics.aggregate_per_category(v, data.categories)) for k, v in per_sample.items()
+    }
+    if segmentation is not None:
+        out["miou"] = _clean(segmentation_miou(segmentation, data, hulls))
+    else:
+        out["miou"] = {
+            "mean": None,
+            "per_category": {c: None for c in sorted(set(data.categories))},
+        }
+    out["n_samples"] = len(data)
+    return out
+
+
+def per_sample_errors(
+    keypoints_2d_px, keypoints_3d_px, data: PreparedData
+) -> dict[str, np.ndarray]:
+    """``(N,)`` MPJPE, Stress and 2D L2 (all) per sample, source-image pixels."""
+    scale = data.pixel_scale.astype(np.float64)[:, None, None]
+    return {
+        "mpjpe": metrics.mpjpe(keypoints_3d_px * scale, data.keypoints_3d * scale, data.defined),
+        "stress": metrics.stress(keypoints_3d_px * scale, data.keypoints_3d * scale, data.defined),
+        "l2_all": metrics.l2_2d(keypoints_2d_px * scale, data.keypoints_2d * scale, data.defined),
+    }
+
+
+def trivial_baseline(
+    train: PreparedData, data: PreparedData, hulls: HullSet
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each category's mean camera-frame 3D shape and mean 2D keypoints over the labeled
+    training samples, predicted for every sample of ``data``: ``(N, K, 2)``, ``(N, K, 3)``."""
+    lab = train.subset(train.is_labeled)
+    mean2 = np.zeros((len(hulls.categories), hulls.num_keypoints, 2))
+    mean3 = np.zeros((len(hulls.categories), hulls.num_keypoints, 3))
+    for ci in range(len(hulls.categories)):
+        rows = lab.category_index == ci
+        if rows.any():
+            mean2[ci] = lab.keypoints_2d[rows].mean(0)
+            mean3[ci] = lab.keypoints_3d[rows].mean(0)
+    return mean2[data.category_index], mean3[data.category_index]

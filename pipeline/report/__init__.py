@@ -1,0 +1,1 @@
+"""Reports: tables, figures, the Table 1 study and the reproduction check."""

@@ -1,0 +1,1 @@
+"""Run-time services: distributed execution, atomic writes, pinned CPU numerics."""

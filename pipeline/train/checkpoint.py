@@ -1,0 +1,73 @@
+"""Self-describing checkpoints: model arguments, resolved config and code version inside.
+
+Loading always uses ``torch.load(..., weights_only=True)`` (no arbitrary unpickling) and checks
+the stored model arguments against the expected ones, naming the first mismatch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import pickle
+from pathlib import Path
+from typing import Any
+
+import torch
+
+import pipeline
+from pipeline.errors import DataError
+from pipeline.runtime.atomic import atomic_path
+
+FORMAT = "pph-checkpoint"
+FORMAT_VERSION = 1
+
+
+def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> None:
+    """Atomically save ``payload`` (tensors and plain Python data only) with format fields."""
+    payload = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "code_version": pipeline.__version__,
+        **payload,
+    }
+    buf = io.BytesIO()
+    torch.save(payload, buf)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(buf.getvalue())
+
+
+def load_checkpoint(path: str | Path, expect_model_args: Any | None = None) -> dict[str, Any]:
+    """Load a checkpoint safely; refuse other formats and, if given, other model arguments."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: checkpoint not found (run the train stage first)")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # truncated zip, foreign pickle, ...
+        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+        blocked = [ln for ln in lines if "GLOBAL" in ln]
+        if isinstance(exc, pickle.UnpicklingError) and blocked:  # refused by weights_only
+            raise DataError(
+                f"{path}: refused: holds pickled objects other than tensors and "
+                f"plain data ({blocked[0][:120]}); expected a pph checkpoint"
+            ) from None
+        if isinstance(exc, pickle.UnpicklingError):
+            first = "corrupted, or not a torch checkpoint"
+        else:
+            first = lines[0][:160] if lines else type(exc).__name__
+        raise DataError(f"{path}: not a loadable checkpoint ({first})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        raise DataError(f"{path}: field format: expected {FORMAT!r}")
+    version = ckpt.get("format_version")
+    if version != FORMAT_VERSION:
+        raise DataError(f"{path}: field format_version: expected {FORMAT_VERSION}, got {version}")
+    if expect_model_args is not None:
+        want = dataclasses.asdict(expect_model_args)
+        have = ckpt.get("model_args", {})
+        for key in sorted(set(want) | set(have)):
+            if want.get(key) != have.get(key):
+                raise DataError(
+                    f"{path}: field model_args.{key}: checkpoint has {have.get(key)!r}, "
+                    f"the configuration expects {want.get(key)!r}"
+                )
+    return ckpt

@@ -1,0 +1,354 @@
+"""Training and prediction loops (DETR's ``engine.py`` role): no config reading, no file I/O.
+
+Training set-up (paper sec. 4.3): recursion 0 trains on labeled samples only; later recursions
+put **both kinds of sample in every batch**, ``round(batch_size * unlabeled_fraction)``
+unlabeled ones with their pseudo-labels. An epoch is one pass over all training samples used
+(labeled + unlabeled); each pool is reshuffled whenever it is exhausted. The batch order of
+epoch ``e`` and every random draw inside it (dropout, lifter augmentation) derive from
+``(seed, e)`` only, so a run resumed from the checkpoint of epoch ``e - 1`` continues exactly as
+an uninterrupted one would.
+
+Data parallel (under torchrun, see :mod:`pipeline.runtime.distributed`): when a process group with
+``world_size > 1`` is initialised, :func:`train` wraps the model in DistributedDataParallel and
+each rank trains on ``batch[rank::world_size]`` of every global batch of :func:`epoch_batches`
+(the same batches, in the same order, as one process); the logged losses are averaged over the
+ranks. Dropout and augmentation draws are seeded per rank. MC inference (:func:`mc_predict`)
+seeds each batch from ``(seed, global batch number)`` when given a seed, so its result does not
+depend on which process runs which batch.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from pipeline.nets import PPHNet
+from pipeline.train.losses import Criterion, LossWeights, Targets, check_finite, weighted_total
+
+
+class TrainSet(NamedTuple):
+    """Everything a training run sees, global keypoints (``K``), all numpy.
+
+    ``target_2d`` holds ground truth for labeled samples and pseudo-targets for unlabeled
+    ones, in normalised coordinates; ``segmentation`` holds ground-truth planar maps or
+    pseudo-labels (255 = uncertain, ignored).
+    """
+
+    images: np.ndarray  # (N, H, W, 3) uint8
+    class_mask: np.ndarray  # (N, K) bool
+    target_2d: np.ndarray  # (N, K, 2) float32 normalised
+    target_mask: np.ndarray  # (N, K) bool
+    is_labeled: np.ndarray  # (N,) bool
+    segmentation: np.ndarray  # (N, H, W) uint8
+
+    def __len__(self) -> int:
+        return len(self.is_labeled)
+
+
+@dataclass(frozen=True)
+class TrainArgs:
+    epochs: int
+    batch_size: int
+    unlabeled_fraction: float
+    lr: float
+    weight_decay: float
+    lr_decay_epochs: tuple[int, ...] = ()
+    steps_per_epoch: int = 0  # 0: one pass over all samples used
+    weights: LossWeights = field(default_factory=LossWeights)
+    w_unlabeled: float = 1.0
+    seed: int = 0
+    device: str = "cpu"
+    amp: bool = False
+    sync_batchnorm: bool = False  # distributed CUDA runs only (pipeline.runtime.distributed)
+
+
+def epoch_batches(
+    is_labeled: np.ndarray,
+    batch_size: int,
+    unlabeled_fraction: float,
+    seed: int,
+    epoch: int,
+    steps: int = 0,
+) -> list[np.ndarray]:
+    """Index batches of one epoch (``steps`` of them, or one pass when 0); every batch mixes
+    both kinds when both exist."""
+    rng = np.random.default_rng([seed, epoch, 7919])
+    lab, unl = np.flatnonzero(is_labeled), np.flatnonzero(~is_labeled)
+    n = len(lab) + len(unl)
+    if n == 0:
+        return []
+    n_batches = steps if steps > 0 else math.ceil(n / batch_size)
+    if len(lab) and len(unl):
+        n_unl = min(max(1, round(batch_size * unlabeled_fraction)), batch_size - 1)
+    else:
+        n_unl = batch_size if len(unl) else 0
+    n_lab = batch_size - n_unl
+
+    def stream(pool: np.ndarray, count: int) -> np.ndarray:
+        if count == 0 or len(pool) == 0:
+            return np.empty(0, np.int64)
+        reps = math.ceil(count / len(pool))
+        return np.concatenate([rng.permutation(pool) for _ in range(reps)])[:count]
+
+    lab_stream = stream(lab, n_lab * n_batches)
+    unl_stream = stream(unl, n_unl * n_batches)
+    batches = []
+    for b in range(n_batches):
+        parts = [lab_stream[b * n_lab : (b + 1) * n_lab], unl_stream[b * n_unl : (b + 1) * n_unl]]
+        batches.append(np.concatenate(parts))
+    return batches
+
+
+def to_tensors(
+    data: TrainSet, index: np.ndarray, device: torch.device
+) -> tuple[torch.Tensor, Targets]:
+    """Images ``(B, 3, H, W)`` float in [0, 1] and :class:`Targets` for ``index``."""
+    images = torch.from_numpy(data.images[index]).to(device).permute(0, 3, 1, 2).float() / 255.0
+    seg = torch.from_numpy(data.segmentation[index].astype(np.int64)).to(device)
+    targets = Targets(
+        keypoints_2d=torch.from_numpy(data.target_2d[index]).to(device),
+        target_mask=torch.from_numpy(data.target_mask[index]).to(device),
+        is_labeled=torch.from_numpy(data.is_labeled[index]).to(device),
+        segmentation=seg,
+        class_mask=torch.from_numpy(data.class_mask[index]).to(device),
+    )
+    return images, targets
+
+
+def scale_unlabeled(terms: dict[str, torch.Tensor], w_unlabeled: float) -> dict[str, torch.Tensor]:
+    return {k: v * w_unlabeled if k.endswith("_unlabeled") else v for k, v in terms.items()}
+
+
+def lr_at(args: TrainArgs, epoch: int) -> float:
+    return args.lr * 0.1 ** sum(epoch >= e for e in args.lr_decay_epochs)
+
+
+def make_optimizer(model: PPHNet, args: TrainArgs) -> torch.optim.Optimizer:
+    params = [p for p in model.parameters() if p.requires_grad]
+    return torch.optim.AdamW(params, lr=args.lr, weight_decay=args.weight_decay)
+
+
+EpochCallback = Callable[[int, dict[str, float]], None]
+
+
+def train(
+    model: PPHNet,
+    data: TrainSet,
+    args: TrainArgs,
+    optimizer: torch.optim.Optimizer,
+    start_epoch: int = 0,
+    on_epoch_end: EpochCallback | None = None,
+    progress: bool = True,
+) -> list[dict[str, float]]:
+    """Train ``model`` in place from ``start_epoch`` to ``args.epochs``; returns epoch logs.
+
+    ``on_epoch_end(epoch, log)`` runs after each epoch (checkpointing, curves) on every rank;
+    under a process group the caller writes files on rank 0 only. A non-finite loss stops with
+    :class:`FloatingPointError` naming the term (torchrun then stops the other ranks).
+    """
+    from pipeline.runtime import distributed
+
+    device = torch.device(args.device)
+    criterion = Criterion()
+    use_amp = args.amp and device.type == "cuda"
+    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
+    rank, world = distributed.rank_and_world()
+    if world > 1 and args.batch_size % world:
+        raise ValueError(
+            f"train.batch_size {args.batch_size} is the global batch; it must be a multiple "
+            f"of the world size {world}"
+        )
+    net = model
+    if world > 1:
+        net = distributed.wrap_ddp(model, args.device, args.sync_batchnorm)
+    logs = []
+    for epoch in range(start_epoch, args.epochs):
+        for group in optimizer.param_groups:
+            group["lr"] = lr_at(args, epoch)
+        torch.manual_seed(args.seed * 100003 + epoch + distributed.RANK_SEED_STRIDE * rank)
+        net.train()
+        batches = epoch_batches(
+            data.is_labeled,
+            args.batch_size,
+            args.unlabeled_fraction,
+            args.seed,
+            epoch,
+            args.steps_per_epoch,
+        )
+        sums: dict[str, float] = {}
+        bar = tqdm(
+            batches,
+            desc=f"epoch {epoch + 1}/{args.epochs}",
+            disable=not progress or rank != 0,
+            leave=False,
+        )
+        for index in bar:
+            images, targets = to_tensors(data, distributed.local_slice(index, rank, world), device)
+            with torch.autocast(device.type, enabled=use_amp):
+                outputs = net(images, targets.class_mask)
+                terms = scale_unlabeled(criterion(outputs, targets), args.w_unlabeled)
+            check_finite(terms)
+            total = weighted_total(terms, args.weights)
+            optimizer.zero_grad(set_to_none=True)
+            scaler.scale(total).backward()
+            scaler.step(optimizer)
+            scaler.update()
+            for k, v in terms.items():
+                sums[k] = sums.get(k, 0.0) + float(v.detach())
+            sums["loss_total"] = sums.get("loss_total", 0.0) + float(total.detach())
+            bar.set_postfix({k.replace("loss_", ""): f"{v:.3f}" for k, v in terms.items()})
+        log = {"epoch": epoch + 1, "lr": lr_at(args, epoch)}
+        means = {k: v / max(len(batches), 1) for k, v in sums.items()}
+        log |= distributed.mean_over_ranks(means) if world > 1 else means
+        logs.append(log)
+        if on_epoch_end is not None:
+            on_epoch_end(epoch, log)
+    return logs
+
+
+class Predictions(NamedTuple):
+    """Model outputs on a dataset, numpy, normalised units (see the package docstring)."""
+
+    keypoints_2d: np.ndarray  # (N, K, 2)
+    keypoints_3d: np.ndarray  # (N, K, 3)
+    segmentation: np.ndarray | None  # (N, H, W) uint8 argmax labels, or None
+
+
+@torch.no_grad()
+def predict(
+    model: PPHNet,
+    images: np.ndarray,
+    class_mask: np.ndarray,
+    batch_size: int,
+    device: str = "cpu",
+    progress: bool = True,
+    desc: str = "predict",
+) -> Predictions:
+    """Deterministic (eval-mode) predictions for ``images (N, H, W, 3)`` uint8."""
+    dev = torch.device(device)
+    model.eval()
+    kp2, kp3, seg = [], [], []
+    for start in tqdm(
+        range(0, len(images), batch_size), desc=desc, disable=not progress, leave=False
+    ):
+        sl = slice(start, start + batch_size)
+        x = torch.from_numpy(images[sl]).to(dev).permute(0, 3, 1, 2).float() / 255.0
+        out = model(x, torch.from_numpy(class_mask[sl]).to(dev))
+        kp2.append(out.keypoints_2d.float().cpu().numpy())
+        kp3.append(out.keypoints_3d.float().cpu().numpy())
+        if out.segmentation_logits is not None:
+            seg.append(out.segmentation_logits.argmax(1).to(torch.uint8).cpu().numpy())
+    k = class_mask.shape[1]
+    size = images.shape[1]
+    return Predictions(
+        np.concatenate(kp2) if kp2 else np.zeros((0, k, 2), np.float32),
+        np.concatenate(kp3) if kp3 else np.zeros((0, k, 3), np.float32),
+        (np.concatenate(seg) if seg else np.zeros((0, size, size), np.uint8))
+        if model.segmentation is not None
+        else None,
+    )
+
+
+class MCPredictions(NamedTuple):
+    """One deterministic pass of T_B, T_R, T_Y, T_X and N_D dropout passes of T_S."""
+
+    keypoints_2d: np.ndarray  # (N, K, 2) normalised
+    keypoints_3d: np.ndarray  # (N, K, 3) normalised units
+    labels: np.ndarray  # (N, H, W) uint8, most probable class by mean softmax
+    certain: np.ndarray  # (N, H, W) bool, Welch p < alpha
+    p_value: np.ndarray  # (N, H, W) float32
+    mean_prob: np.ndarray  # (N, H, W) float32
+
+
+@torch.no_grad()
+def mc_predict(
+    model: PPHNet,
+    images: np.ndarray,
+    class_mask: np.ndarray,
+    n_dropout: int,
+    alpha: float,
+    batch_size: int,
+    device: str = "cpu",
+    progress: bool = True,
+    seed: int | None = None,
+    batch_index: Sequence[int] | None = None,
+) -> MCPredictions:
+    """MC-dropout inference (paper sec. 4.1): backbone, transformer and lifter run **once**
+    per image in eval mode; the segmentation branch runs ``n_dropout`` times with dropout on,
+    all passes sharing one batched tensor (:meth:`PPHNet.segment_mc`).
+
+    Batches are ``images[j * batch_size : (j + 1) * batch_size]``. Seeding: with ``seed``
+    None the dropout masks come from torch's global generator as it stands; with a ``seed``
+    the generator is re-seeded before batch ``j`` from :func:`mc_batch_seed` ``(seed,
+    batch_index[j])`` (default ``batch_index[j] = j``), so a batch's masks depend on the seed
+    and its global number only. A shard that runs global batches ``g0, g1, ...`` (whole, see
+    :func:`pipeline.runtime.distributed.shard_positions`) passes their images and ``batch_index=[g0,
+    g1, ...]`` and gets exactly the rows a single process computes for them.
+
+    Resolution: T_S predicts at stride 4 and its full-resolution logits are a bilinear x4
+    interpolation of those, so the per-pixel Welch test runs on the native stride-4 logits of
+    the N_D passes (16x fewer pixels than the interpolated maps). The results are brought to
+    image resolution by bilinear interpolation of the mean softmax (labels = its argmax) and of
+    the p-values; a pixel is certain when its interpolated p-value is below ``alpha`` and its
+    label equals the native label it lies in (so a certainty never refers to another class).
+    """
+    from pipeline.pseudo.mc import mc_certainty
+
+    dev = torch.device(device)
+    if len(images) == 0:  # e.g. a shard without batches
+        k, size = class_mask.shape[1], images.shape[1]
+        empty = np.zeros((0, size, size), np.float32)
+        return MCPredictions(np.zeros((0, k, 2), np.float32), np.zeros((0, k, 3), np.float32),
+                             empty.astype(np.uint8), empty.astype(bool), empty, empty)
+    model.eval()
+    model.set_mc_dropout(True)
+    chunks: dict[str, list] = {k: [] for k in MCPredictions._fields}
+    size = images.shape[1]
+    starts = range(0, len(images), batch_size)
+    if batch_index is not None and len(batch_index) != len(starts):
+        raise ValueError(f"mc_predict: batch_index has {len(batch_index)} entries for "
+                         f"{len(starts)} batches")
+    try:
+        for j, start in enumerate(tqdm(starts, desc="mc-dropout", disable=not progress,
+                                       leave=False)):
+            if seed is not None:
+                torch.manual_seed(mc_batch_seed(seed, j if batch_index is None
+                                                else int(batch_index[j])))
+            sl = slice(start, start + batch_size)
+            x = torch.from_numpy(images[sl]).to(dev).permute(0, 3, 1, 2).float() / 255.0
+            feats = model.forward_features(x)
+            out = model.forward_heads(feats, torch.from_numpy(class_mask[sl]).to(dev),
+                                      with_segmentation=False)
+            logits = model.segment_mc(feats, n_dropout, full_resolution=False)  # (N_D,B,S,h,w)
+            mc = mc_certainty(logits.transpose(0, 1).float().cpu(), alpha)  # native stride 4
+            mean_prob = logits.float().softmax(dim=2).mean(0)  # (B, S, h, w)
+            full_prob = torch.nn.functional.interpolate(
+                mean_prob, size=(size, size), mode="bilinear", align_corners=False)
+            best, labels = full_prob.max(dim=1)  # (B, H, W)
+            p_full = torch.nn.functional.interpolate(
+                torch.from_numpy(mc.p_value)[:, None], size=(size, size), mode="bilinear",
+                align_corners=False)[:, 0]
+            native = torch.from_numpy(mc.labels.astype(np.int64))[:, None].float()
+            native = torch.nn.functional.interpolate(native, size=(size, size), mode="nearest")
+            same = labels.cpu() == native[:, 0].long()
+            chunks["keypoints_2d"].append(out.keypoints_2d.float().cpu().numpy())
+            chunks["keypoints_3d"].append(out.keypoints_3d.float().cpu().numpy())
+            chunks["labels"].append(labels.to(torch.uint8).cpu().numpy())
+            chunks["certain"].append(((p_full < alpha) & same).numpy())
+            chunks["p_value"].append(p_full.numpy().astype(np.float32))
+            chunks["mean_prob"].append(best.cpu().numpy().astype(np.float32))
+    finally:
+        model.set_mc_dropout(False)
+    return MCPredictions(*(np.concatenate(chunks[k]) for k in MCPredictions._fields))
+
+
+def mc_batch_seed(seed: int, batch: int) -> int:
+    """The torch seed of MC batch number ``batch`` (a 63-bit mix of ``(seed, batch)``)."""
+    state = np.random.SeedSequence([int(seed), int(batch), 0x4D43]).generate_state(2, np.uint64)
+    return int(state[0] >> np.uint64(1))

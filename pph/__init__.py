@@ -1,0 +1,1 @@
+"""The ``pph`` application: configuration, shared options, the command line and its tools."""

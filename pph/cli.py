@@ -1,0 +1,62 @@
+"""The ``pph`` command (``python -m pph``): one sub-command per DVC stage, plus the tools.
+
+Stage modules import torch, numba and friends; to keep each DVC stage's start-up short only
+the module of the sub-command being run is imported (all of them for ``--help``). Before that,
+the CPU numerics are pinned (:mod:`pipeline.runtime.numerics`; ``PPH_NUMERICS=native`` lifts it).
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+from pipeline.runtime.numerics import pin_cpu_numerics
+
+pin_cpu_numerics()  # before any stage module loads torch, numpy, OpenCV or numba
+
+import typer  # noqa: E402
+
+# sub-command -> module: the DVC stages (stages/), then the tools (pph/tools/)
+COMMANDS = {
+    "prepare": "stages.prepare",
+    "train": "stages.train",
+    "evaluate": "stages.evaluate",
+    "infer": "stages.infer",
+    "filter": "stages.filter",
+    "search": "stages.search",
+    "report": "stages.report",
+    "hulls": "pph.tools.hulls",
+    "show": "pph.tools.show",
+    "labels": "pph.tools.labels",
+    "benchmark": "pph.tools.benchmark",
+    "reproduce": "pph.tools.reproduce",
+    "predict": "pph.tools.predict",
+}
+
+app = typer.Typer(
+    help="Piecewise Planar Hulls: semi-supervised 3D shape and pose, as a DVC pipeline.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+)
+
+
+@app.callback()
+def main() -> None:
+    """Stage commands take --params FILE and repeatable --set section.key=value."""
+
+
+def _register(names: list[str]) -> None:
+    """Each module exposes ``command`` (a single command) or ``app`` (a group)."""
+    for name in names:
+        module = importlib.import_module(COMMANDS[name])
+        if hasattr(module, "app"):
+            app.add_typer(module.app, name=name)
+        else:
+            app.command(name)(module.command)
+
+
+_wanted = next((a for a in sys.argv[1:] if not a.startswith("-")), None)
+_register([_wanted] if _wanted in COMMANDS else list(COMMANDS))
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,1 @@
+"""``pph`` commands that are not DVC stages."""

@@ -1,0 +1,291 @@
+"""``pph benchmark``: the semi-supervised benchmark as DVC experiments, and its report.
+
+    pph benchmark plan                 # the experiments and their `dvc exp run` lines
+    pph benchmark run                  # run them one after another (hours on 2 cores)
+    pph benchmark run --only bench-f10 --only bench-no-search
+    pph benchmark report               # reports/benchmark.md, .json and figures
+
+Every experiment is ``dvc exp run -n NAME -S <profiles/benchmark.yaml> -S <its own keys>``
+from the committed HEAD, so each is a named DVC experiment (``dvc exp show``, ``dvc exp
+diff bench-f10 bench-no-search``); ``run`` restores ``params.yaml`` after each so settings never
+leak from one to the next. Stages whose inputs are unchanged come from DVC's run cache (the
+ablations at 10 % reuse bench-f10's recursion 0). ``dvc exp run --queue`` with the lines that
+``plan`` prints works too (then ``dvc queue start``). ``report`` reads each experiment's
+metric files from its Git ref (``refs/exps/...``, the newest run of each name), so it needs no
+workspace state and runs in seconds.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from pipeline.errors import UserError
+from pipeline.report.study import (
+    RunSpec,
+    diagnostics_markdown,
+    plane_choice_stats,
+    plot_test_curves,
+    plot_unlabeled_curves,
+    render_markdown,
+    summarise,
+)
+from pipeline.runtime.atomic import write_bytes, write_text
+from pph.config import load_config, profile_overrides
+from pph.tools.profile import hydra_value
+
+app = typer.Typer(help="Semi-supervised benchmark: DVC experiments and their report.",
+                  no_args_is_help=True)
+
+PROFILE = "benchmark"
+ABLATION_FRACTION = 0.1
+REFERENCE = "bench-f10"
+SELF_TRAINING = "bench-no-search"
+RECURSIONS = ("r0", "r1", "r2", "r3")
+STAGE_FILES = {"metrics": "metrics.json", "filter": "filter.json", "search": "search.json"}
+TIMINGS = Path("reports/benchmark/timings.json")
+# The previous default of the recursions, run beside the default at 5, 10 and 50 % labels.
+FINETUNE = ("train.fresh_start_each_recursion=false", "train.recursion_epochs=5",
+            "train.recursion_lr=0.0001")
+FINETUNE_LABEL = "recursions fine-tune the previous model (5 epochs, lr 1e-4)"
+
+
+def _seeded(seed: int) -> tuple[str, ...]:
+    return tuple(f"{k}.seed={seed}" for k in ("data", "train", "infer", "search"))
+
+
+def plan() -> list[RunSpec]:
+    """The benchmark's experiments, in the order ``run`` takes them (most needed first)."""
+    f = ABLATION_FRACTION
+    return [
+        RunSpec("bench-f10", "fraction", "full method", f),
+        RunSpec("bench-f100", "fraction", "100 % labels", 1.0, targets=("evaluate_r0",)),
+        RunSpec("bench-no-search", "ablation", "no search (plain self-training)", f,
+                overrides=("search.enabled=false",)),
+        RunSpec("bench-f05", "fraction", "full method", 0.05),
+        RunSpec("bench-f50", "fraction", "full method", 0.5),
+        RunSpec("bench-seed1", "seed", "full method, seed 1", f, seed=1, overrides=_seeded(1)),
+        RunSpec("bench-single-step", "ablation", "search as one step, sigma 0.01 (paper)", f,
+                overrides=("search.n_rounds=1", "search.sigma=0.01")),
+        RunSpec("bench-no-mc", "ablation", "no MC-dropout certainty", f,
+                overrides=("filter.use_mc=false",)),
+        RunSpec("bench-no-visibility", "ablation", "no visibility reasoning", f,
+                overrides=("filter.use_visibility=false",)),
+        RunSpec("bench-no-agreement", "ablation", "no plane agreement", f,
+                overrides=("filter.use_agreement=false",)),
+        RunSpec("bench-no-coordconv", "ablation", "no CoordConv", f,
+                overrides=("model.coordconv=false",)),
+        RunSpec("bench-seed2", "seed", "full method, seed 2", f, seed=2, overrides=_seeded(2)),
+        RunSpec("bench-finetune", "training", FINETUNE_LABEL, f, overrides=FINETUNE),
+        RunSpec("bench-finetune-f05", "training", FINETUNE_LABEL, 0.05, overrides=FINETUNE),
+        RunSpec("bench-finetune-f50", "training", FINETUNE_LABEL, 0.5, overrides=FINETUNE),
+    ]
+
+
+def exp_command(spec: RunSpec) -> list[str]:
+    """``dvc exp run`` argv of one experiment (profile keys, fraction, its own keys)."""
+    sets = [f"{k}={hydra_value(v)}" for k, v in profile_overrides(PROFILE)]
+    sets += [f"data.labeled_fraction={spec.labeled_fraction!r}", *spec.overrides]
+    load_config("params.yaml", sets)  # a typo stops here, before DVC edits params.yaml
+    argv = ["dvc", "exp", "run", "-n", spec.name]
+    for s in sets:
+        argv += ["-S", s]
+    return argv + list(spec.targets)
+
+
+def _select(only: list[str] | None) -> list[RunSpec]:
+    specs = plan()
+    if not only:
+        return specs
+    known = {s.name for s in specs}
+    bad = [n for n in only if n not in known]
+    if bad:
+        raise UserError(f"benchmark: unknown experiment {', '.join(bad)} (known: "
+                        f"{', '.join(sorted(known))})")
+    return [s for s in specs if s.name in only]
+
+
+def _git(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+    return subprocess.run(["git", *args], capture_output=True, text=True, check=check)
+
+
+@app.command("plan")
+def plan_command() -> None:
+    """Print the experiments and the `dvc exp run` line of each."""
+    for spec in plan():
+        typer.echo(f"# {spec.name}: {spec.label}, {spec.labeled_fraction:.0%} labels")
+        typer.echo(" ".join(exp_command(spec)))
+
+
+@app.command("run")
+def run_command(
+    only: Annotated[list[str] | None, typer.Option(help="run just these experiments")] = None,
+    dry_run: Annotated[bool, typer.Option(help="print the commands only")] = False,
+) -> None:
+    """Run the experiments one after another as named DVC experiments."""
+    try:
+        specs = _select(only)
+        commands = [(s, exp_command(s)) for s in specs]
+    except UserError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    if _git("diff", "HEAD", "--stat", "--", "params.yaml").stdout.strip():
+        typer.echo("error: params.yaml: uncommitted changes; commit or restore it first "
+                   "(experiments start from HEAD and run restores params.yaml after each)",
+                   err=True)
+        raise typer.Exit(2)
+    timings = json.loads(TIMINGS.read_text()) if TIMINGS.is_file() else {}
+    for i, (spec, argv) in enumerate(commands, 1):
+        typer.echo(f"[{i}/{len(commands)}] {spec.name}: " + " ".join(argv), err=True)
+        if dry_run:
+            continue
+        start = time.monotonic()
+        try:
+            proc = subprocess.run(argv)
+        finally:
+            # from HEAD, not the index: DVC stages the experiment's params.yaml
+            _git("checkout", "HEAD", "--", "params.yaml", check=False)
+        if proc.returncode:
+            typer.echo(f"error: experiment {spec.name} failed (exit {proc.returncode})", err=True)
+            raise typer.Exit(proc.returncode)
+        timings[spec.name] = round(time.monotonic() - start, 1)
+        TIMINGS.parent.mkdir(parents=True, exist_ok=True)
+        write_text(TIMINGS, json.dumps(timings, indent=2, sort_keys=True) + "\n")
+        typer.echo(f"{spec.name}: {timings[spec.name]:.0f} s", err=True)
+
+
+def experiment_refs() -> dict[str, str]:
+    """Experiment name -> newest Git ref under ``refs/exps``."""
+    out = _git("for-each-ref", "--sort=-committerdate", "--format=%(refname)",
+               "refs/exps").stdout.split()
+    refs: dict[str, str] = {}
+    for ref in out:
+        refs.setdefault(ref.rsplit("/", 1)[-1], ref)
+    return refs
+
+
+def recursions_of(spec: RunSpec) -> tuple[str, ...]:
+    """The recursions an experiment reproduces: all, or those its ``targets`` name (a run of
+    ``evaluate_r0`` only still carries the workspace's older ``reports/r1..`` files, which are
+    not its results)."""
+    if not spec.targets:
+        return RECURSIONS
+    return tuple(r for r in RECURSIONS
+                 if any(t.endswith((f"_{r}", f"@{r}")) for t in spec.targets))
+
+
+def read_run(ref: str, recursions: tuple[str, ...] = RECURSIONS) -> dict[str, dict]:
+    """``{recursion: {"metrics"|"filter"|"search": dict}}`` of one experiment ref."""
+    run: dict[str, dict] = {}
+    for r in recursions:
+        parts = {}
+        for key, fname in STAGE_FILES.items():
+            proc = _git("show", f"{ref}:reports/{r}/{fname}", check=False)
+            if proc.returncode == 0:
+                try:
+                    parts[key] = json.loads(proc.stdout)
+                except json.JSONDecodeError as exc:
+                    raise UserError(f"{ref}:reports/{r}/{fname}: not JSON ({exc})") from None
+        if "metrics" in parts:
+            run[r] = parts
+    return run
+
+
+def search_diagnostics(ref: str, hulls_name: str = "synthetic") -> dict[str, dict]:
+    """:func:`plane_choice_stats` of each recursion's ``targets`` artifact of an experiment,
+    read from the DVC cache at that experiment's revision."""
+    import io
+
+    import dvc.api
+    import pyarrow.parquet as pq
+
+    from pipeline.hulls import load_hulls
+
+    hulls = load_hulls(hulls_name)
+    n_planes = {c: hulls[c].num_planes for c in hulls.category_names}
+    out = {}
+    for r in RECURSIONS[1:]:
+        path = f"data/{r}/targets/part-00000.parquet"
+        try:
+            with dvc.api.open(path, rev=ref, mode="rb") as fh:
+                table = pq.read_table(io.BytesIO(fh.read()))
+        except Exception as exc:  # a missing artifact only drops this table
+            typer.echo(f"warning: {ref}:{path}: not readable ({type(exc).__name__})", err=True)
+            continue
+        out[r] = plane_choice_stats(table.column("category").to_pylist(),
+                                    table.column("chosen_plane").to_pylist(),
+                                    table.column("chosen_candidate").to_pylist(), n_planes)
+    return out
+
+
+def _departures() -> list[tuple[str, str]]:
+    path = Path("reports/benchmark_notes.md")
+    if not path.is_file():
+        return []
+    sections, title, body = [], None, []
+    for line in path.read_text().splitlines():
+        if line.startswith("## "):
+            if title:
+                sections.append((title, "\n".join(body)))
+            title, body = line[3:].strip(), []
+        elif title:
+            body.append(line)
+    if title:
+        sections.append((title, "\n".join(body)))
+    return sections
+
+
+@app.command("report")
+def report_command(
+    out: Annotated[Path, typer.Option(help="Markdown report")] = Path("reports/benchmark.md"),
+    json_out: Annotated[Path, typer.Option(help="JSON summary")] = Path("reports/benchmark.json"),
+    figures: Annotated[Path, typer.Option(help="figure directory")] = Path("reports/benchmark"),
+) -> None:
+    """Collect the experiments' metrics into reports/benchmark.{md,json} and two PNGs."""
+    specs = plan()
+    refs = experiment_refs()
+    runs = {s.name: read_run(refs[s.name], recursions_of(s)) for s in specs if s.name in refs}
+    runs = {k: v for k, v in runs.items() if v}
+    if not runs:
+        typer.echo("error: refs/exps: no benchmark experiment found; run `pph benchmark run` "
+                   "first", err=True)
+        raise typer.Exit(2)
+    summary = summarise(specs, runs, ABLATION_FRACTION, SELF_TRAINING, REFERENCE)
+    timings = json.loads(TIMINGS.read_text()) if TIMINGS.is_file() else {}
+    summary["timings_s"] = {k: timings[k] for k in runs if k in timings}
+    diag = search_diagnostics(refs[REFERENCE]) if REFERENCE in refs else {}
+    summary["search_diagnostics"] = {REFERENCE: diag}
+    summary["refs"] = {k: refs[k] for k in runs}
+    total = sum(summary["timings_s"].values())
+    timing_lines = "\n".join(
+        f"- {k}: {v / 60:.1f} min" for k, v in summary["timings_s"].items())
+    meta = {
+        "title": "Semi-supervised benchmark (synthetic data, 5 categories)",
+        "intro": (
+            "Generated by `pph benchmark report` from the DVC experiments that "
+            "`pph benchmark run` made (profile `profiles/benchmark.yaml`, every run 3 "
+            "recursions unless noted; the 100 % model is recursion 0 only, without a "
+            "segmentation branch, as in the paper). Metrics are on the test split, per "
+            "category then averaged, in pixels of the 64 px images. Runs found: "
+            f"{', '.join(runs)}."),
+        "sections": [("Time", (f"Measured wall time of `pph benchmark run` per experiment "
+                               f"(2 CPU cores), {total / 60:.0f} min in all:\n" + timing_lines)
+                      if timing_lines else "No timings recorded."),
+                     (f"Search choices ({REFERENCE})",
+                      "Which plane eq. 6 picks per keypoint, and whether an exploratory "
+                      "candidate still won that plane in the last round:\n\n"
+                      + diagnostics_markdown(diag)),
+                     *_departures()],
+    }
+    figures.mkdir(parents=True, exist_ok=True)
+    write_bytes(figures / "recursions.png", plot_test_curves(summary, specs))
+    write_bytes(figures / "unlabeled.png", plot_unlabeled_curves(summary, specs))
+    write_text(json_out, json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    write_text(out, render_markdown(summary, meta))
+    typer.echo(f"wrote {out}, {json_out}, {figures}/recursions.png, {figures}/unlabeled.png "
+               f"({len(runs)} of {len(specs)} experiments)")
