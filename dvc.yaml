@@ -27,6 +27,7 @@ stages:
       - pph/__main__.py
       - pph/cli.py
       - pph/config.py
+      - pph/data.py
       - pph/options.py
       - pipeline/__init__.py
       - pipeline/data
@@ -57,12 +58,12 @@ stages:
     deps:
       - stages/__init__.py
       - stages/evaluate.py
-      - stages/prepare.py
       - pph/__init__.py
       - pph/__main__.py
       - pph/build.py
       - pph/cli.py
       - pph/config.py
+      - pph/data.py
       - pph/options.py
       - pipeline/__init__.py
       - pipeline/data
@@ -92,13 +93,13 @@ stages:
       --out models/r0/model.pt --curve reports/r0/train_log.csv
     deps:
       - stages/__init__.py
-      - stages/prepare.py
       - stages/train.py
       - pph/__init__.py
       - pph/__main__.py
       - pph/build.py
       - pph/cli.py
       - pph/config.py
+      - pph/data.py
       - pph/options.py
       - pipeline/__init__.py
       - pipeline/data
@@ -134,12 +135,12 @@ stages:
     deps:
       - stages/__init__.py
       - stages/evaluate.py
-      - stages/prepare.py
       - pph/__init__.py
       - pph/__main__.py
       - pph/build.py
       - pph/cli.py
       - pph/config.py
+      - pph/data.py
       - pph/options.py
       - pipeline/__init__.py
       - pipeline/data
@@ -178,12 +179,12 @@ stages:
       deps:
         - stages/__init__.py
         - stages/infer.py
-        - stages/prepare.py
         - pph/__init__.py
         - pph/__main__.py
         - pph/build.py
         - pph/cli.py
         - pph/config.py
+        - pph/data.py
         - pph/options.py
         - pipeline/__init__.py
         - pipeline/data
@@ -220,12 +221,11 @@ stages:
       deps:
         - stages/__init__.py
         - stages/filter.py
-        - stages/prepare.py
-        - stages/pseudo_common.py
         - pph/__init__.py
         - pph/__main__.py
         - pph/cli.py
         - pph/config.py
+        - pph/data.py
         - pph/options.py
         - pipeline/__init__.py
         - pipeline/data
@@ -258,13 +258,12 @@ stages:
         --out data/${key}/targets --metrics-out reports/${key}/search.json
       deps:
         - stages/__init__.py
-        - stages/prepare.py
-        - stages/pseudo_common.py
         - stages/search.py
         - pph/__init__.py
         - pph/__main__.py
         - pph/cli.py
         - pph/config.py
+        - pph/data.py
         - pph/options.py
         - pipeline/__init__.py
         - pipeline/data
@@ -299,13 +298,13 @@ stages:
         --curve reports/${key}/train_log.csv
       deps:
         - stages/__init__.py
-        - stages/prepare.py
         - stages/train.py
         - pph/__init__.py
         - pph/__main__.py
         - pph/build.py
         - pph/cli.py
         - pph/config.py
+        - pph/data.py
         - pph/options.py
         - pipeline/__init__.py
         - pipeline/data
@@ -347,12 +346,12 @@ stages:
       deps:
         - stages/__init__.py
         - stages/evaluate.py
-        - stages/prepare.py
         - pph/__init__.py
         - pph/__main__.py
         - pph/build.py
         - pph/cli.py
         - pph/config.py
+        - pph/data.py
         - pph/options.py
         - pipeline/__init__.py
         - pipeline/data
@@ -389,13 +388,12 @@ stages:
     cmd: python -m pph report --no-progress --data-dir data --out reports
     deps:
       - stages/__init__.py
-      - stages/prepare.py
-      - stages/pseudo_common.py
       - stages/report.py
       - pph/__init__.py
       - pph/__main__.py
       - pph/cli.py
       - pph/config.py
+      - pph/data.py
       - pph/options.py
       - pipeline/__init__.py
       - pipeline/data

@@ -32,12 +32,11 @@ import numpy as np
 
 from pipeline.data.prepared import load_prepared
 from pipeline.eval.metrics import aggregate_per_category
-from pipeline.pseudo.io import align, decode_maps, read_artifact
+from pipeline.pseudo.io import align, decode_maps, read_artifact, read_mc
 from pipeline.pseudo.labelling import search_targets
 from pipeline.pseudo.quality import direction_accuracy, true_direction
+from pph.data import build_hulls
 from pph.options import config_from
-from stages.prepare import hulls_for
-from stages.pseudo_common import read_mc
 
 ROOT = Path(__file__).resolve().parents[1]
 LABELS = ("pseudo", "mc-certain", "mc-all", "gt")
@@ -105,7 +104,7 @@ def run(recursion: str = "r1", labels: str = "pseudo", direction: str = "chosen"
     if labels not in LABELS:
         raise ValueError(f"labels must be one of {LABELS}, got {labels!r}")
     cfg = config_from(params, None)
-    hulls = hulls_for(cfg.data)
+    hulls = build_hulls(cfg.data)
     prep = load_prepared(data_dir / "prepared/train.parquet", hulls)
     unl = prep.subset(~prep.is_labeled)
     rows = read_mc(data_dir / recursion / "mc", unl, hulls)

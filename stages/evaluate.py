@@ -23,8 +23,8 @@ from pipeline.train.checkpoint import load_checkpoint
 from pipeline.train.engine import predict
 from pipeline.train.trainset import class_masks
 from pph.build import build_model_args, resolve_device, set_threads
+from pph.data import build_hulls
 from pph.options import ParamsOpt, RecursionOpt, SetOpt, config_from, user_errors
-from stages.prepare import hulls_for
 
 PREDICTIONS_SCHEMA = pa.schema(
     [
@@ -75,7 +75,7 @@ def command(
     category) and ``predictions.parquet``."""
     cfg = config_from(params, set_)
     set_threads(cfg)
-    hulls = hulls_for(cfg.data)
+    hulls = build_hulls(cfg.data)
     train = load_prepared(train_data, hulls)
     test = load_prepared(test_data, hulls)
     unl = train.subset(~train.is_labeled)

@@ -21,10 +21,12 @@ from pipeline.data.png import encode_png
 from pipeline.data.prepared import PreparedData, load_prepared
 from pipeline.hulls import HullSet
 from pipeline.pseudo.io import (
+    MCRows,
     align,
     decode_maps,
     merge_shards,
     read_artifact,
+    read_mc,
     write_part,
     write_shard,
 )
@@ -33,9 +35,8 @@ from pipeline.pseudo.quality import direction_accuracy, label_quality
 from pipeline.runtime import distributed
 from pipeline.runtime.atomic import atomic_dir, write_text
 from pph.config import as_dict
+from pph.data import build_hulls
 from pph.options import ParamsOpt, RecursionOpt, SetOpt, config_from, user_errors
-from stages.prepare import hulls_for
-from stages.pseudo_common import MCRows, read_mc
 
 ShardIndexOpt = Annotated[
     int | None, typer.Option(help="run shard I of --shard-count N (separate processes)")
@@ -87,7 +88,7 @@ def _filter(shard: distributed.Shard, env: distributed.DistEnv, recursion: str, 
             set_: list[str] | None, mc: Path, data: Path, out: Path, metrics_out: Path) -> None:
     cfg = config_from(params, set_)
     f = cfg.filter
-    hulls = hulls_for(cfg.data)
+    hulls = build_hulls(cfg.data)
     prepared = load_prepared(data, hulls)
     unl = prepared.subset(~prepared.is_labeled)
     extra = {"recursion": recursion}

@@ -30,8 +30,8 @@ from pipeline.train.engine import mc_predict
 from pipeline.train.trainset import class_masks
 from pph.build import build_model_args, resolve_device, set_threads
 from pph.config import as_dict
+from pph.data import build_hulls
 from pph.options import ParamsOpt, RecursionOpt, SetOpt, config_from, user_errors
-from stages.prepare import hulls_for
 
 ShardIndexOpt = Annotated[
     int | None, typer.Option(help="run shard I of --shard-count N (separate processes)")
@@ -73,7 +73,7 @@ def _infer(shard: distributed.Shard, env: distributed.DistEnv, recursion: str, p
         merge_shards(out, "mc", shard.count, key)
         typer.echo(f"{recursion}: merged {shard.count} MC shards into {out}")
         return
-    hulls = hulls_for(cfg.data)
+    hulls = build_hulls(cfg.data)
     prepared = load_prepared(data, hulls)
     unl = prepared.subset(~prepared.is_labeled)
     if len(unl) == 0:

@@ -8,9 +8,8 @@ from typing import Annotated
 import typer
 
 from pipeline.errors import UserError
-from pipeline.hulls import load_hulls
 from pipeline.runtime.atomic import atomic_dir
-from pph.config import Config, DataSection, as_dict
+from pph.data import build_hulls, synth_config
 from pph.options import ParamsOpt, SetOpt, config_from, user_errors
 
 PREPARED_FILES = ("train.parquet", "test.parquet")
@@ -25,31 +24,6 @@ RAW_INPUT_PARAMS = (
 # What params.yaml gives the PASCAL3D+ paths while the source is synthetic: DVC stops on a
 # dependency that does not exist, and this file always does (docs/pascal3d.md).
 NO_RAW_INPUT = "data/README.md"
-
-
-def hulls_for(data: DataSection):
-    """The hull set of the run, restricted to ``data.categories`` when given."""
-    hulls = load_hulls(data.hulls)
-    if data.categories:
-        unknown = [c for c in data.categories if c not in hulls.categories]
-        if unknown:
-            raise UserError(
-                f"data.categories: {unknown[0]!r} is not in hull set {hulls.name!r} "
-                f"(has {', '.join(hulls.category_names)})"
-            )
-        hulls = hulls.select(data.categories)
-    return hulls
-
-
-def synth_config(cfg: Config):
-    """``data.synth`` and ``data.image_size`` as a :class:`pipeline.synth.SynthConfig`."""
-    from pipeline.synth import SynthConfig
-
-    values = {k: tuple(v) if isinstance(v, list) else v for k, v in as_dict(cfg.data.synth).items()}
-    try:
-        return SynthConfig(image_size=cfg.data.image_size, **values)
-    except ValueError as exc:
-        raise UserError(f"data.synth: {exc}") from None
 
 
 @user_errors
@@ -75,7 +49,7 @@ def command(
                 f"{out}: holds files other than {' and '.join(PREPARED_FILES)} "
                 f"({others[0]}); expected a new or prepared-only --out directory"
             )
-    hulls = hulls_for(d)
+    hulls = build_hulls(d)
     if d.source == "synthetic":
         from pipeline.data.synthetic import synthetic_records
 

@@ -14,7 +14,7 @@ import typer
 from pipeline.data.prepared import load_prepared
 from pipeline.errors import DataError
 from pipeline.eval.evaluation import METRICS
-from pipeline.pseudo.io import align, decode_maps, local_to_global, read_artifact
+from pipeline.pseudo.io import align, decode_maps, local_to_global, read_artifact, read_mc
 from pipeline.report.figures import (
     class_palette,
     draw_keypoints,
@@ -32,9 +32,8 @@ from pipeline.report.tables import (
     summary_table,
 )
 from pipeline.runtime.atomic import atomic_dir, write_text
+from pph.data import build_hulls
 from pph.options import ParamsOpt, SetOpt, config_from, user_errors
-from stages.prepare import hulls_for
-from stages.pseudo_common import read_mc
 
 
 def _read_json(path: Path) -> dict | None:
@@ -110,7 +109,7 @@ def command(
 ) -> None:
     """Summarise every recursion's metrics and pseudo-labels."""
     cfg = config_from(params, set_)
-    hulls = hulls_for(cfg.data)
+    hulls = build_hulls(cfg.data)
     names = cfg.recursion_names()
     results = {"baseline": _read_json(reports / "baseline" / "metrics.json")}
     for name in names:

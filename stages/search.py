@@ -25,6 +25,7 @@ from pipeline.pseudo.io import (
     decode_maps,
     merge_shards,
     read_artifact,
+    read_mc,
     write_part,
     write_shard,
 )
@@ -33,9 +34,8 @@ from pipeline.pseudo.quality import target_quality
 from pipeline.runtime import distributed
 from pipeline.runtime.atomic import atomic_dir, write_text
 from pph.config import as_dict
+from pph.data import build_hulls
 from pph.options import ParamsOpt, RecursionOpt, SetOpt, config_from, user_errors
-from stages.prepare import hulls_for
-from stages.pseudo_common import read_mc
 
 ShardIndexOpt = Annotated[
     int | None, typer.Option(help="run shard I of --shard-count N (separate processes)")
@@ -83,7 +83,7 @@ def _search(shard: distributed.Shard, env: distributed.DistEnv, recursion: str, 
             metrics_out: Path) -> None:
     cfg = config_from(params, set_)
     s = cfg.search
-    hulls = hulls_for(cfg.data)
+    hulls = build_hulls(cfg.data)
     prepared = load_prepared(data, hulls)
     unl = prepared.subset(~prepared.is_labeled)
     extra = {"recursion": recursion, "enabled": s.enabled}

@@ -36,8 +36,8 @@ from pipeline.train.engine import make_optimizer, train
 from pipeline.train.trainset import concat, labeled_trainset, unlabeled_trainset
 from pph.build import build_model_args, build_train_args, set_threads
 from pph.config import as_dict
+from pph.data import build_hulls
 from pph.options import ParamsOpt, RecursionOpt, SetOpt, config_from, user_errors
-from stages.prepare import hulls_for
 
 RESUME_DIR = Path(".pph-resume")
 
@@ -88,7 +88,7 @@ def _train(env: distributed.DistEnv, recursion: str, params: Path, set_: list[st
            curve: Path, progress: bool) -> None:
     cfg = config_from(params, set_)
     set_threads(cfg)
-    hulls = hulls_for(cfg.data)
+    hulls = build_hulls(cfg.data)
     prepared = load_prepared(data, hulls)
     trainset = labeled_trainset(prepared, hulls)
     if len(trainset) == 0:

@@ -106,10 +106,10 @@ def ground_truth_labels(root: Path) -> None:
     from pipeline.data.prepared import load_prepared
     from pipeline.pseudo.io import read_artifact, write_part
     from pph.config import load_config
-    from stages.prepare import hulls_for
+    from pph.data import build_hulls
 
     cfg = load_config(PARAMS, list(SETS))
-    hulls = hulls_for(cfg.data)
+    hulls = build_hulls(cfg.data)
     prepared = load_prepared(root / PREPARED, hulls)
     gt = dict(zip(prepared.sample_ids, prepared.segmentation, strict=True))
     table, extra = read_artifact(root / "data/r1/filtered", "filtered")
@@ -221,10 +221,10 @@ def emulate_two_ranks(root: Path) -> dict[str, torch.Tensor]:
     from pipeline.train.trainset import labeled_trainset
     from pph.build import build_model_args, build_train_args
     from pph.config import load_config
-    from stages.prepare import hulls_for
+    from pph.data import build_hulls
 
     cfg = load_config(PARAMS, list(SETS))
-    hulls = hulls_for(cfg.data)
+    hulls = build_hulls(cfg.data)
     data = labeled_trainset(load_prepared(root / PREPARED, hulls), hulls)
     args = build_train_args(cfg, "r0")
     torch.manual_seed(cfg.train.seed)

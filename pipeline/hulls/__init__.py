@@ -2,7 +2,7 @@
 
 from pipeline.hulls.check import HullReport, PlaneReport, check_hulls
 from pipeline.hulls.io import BUILTIN_HULL_SETS, dump_hulls, load_hulls, parse_hulls
-from pipeline.hulls.model import CategoryHull, HullError, HullSet
+from pipeline.hulls.model import CategoryHull, HullError, HullSet, UnknownCategoryError
 
 __all__ = [
     "BUILTIN_HULL_SETS",
@@ -11,6 +11,7 @@ __all__ = [
     "HullReport",
     "HullSet",
     "PlaneReport",
+    "UnknownCategoryError",
     "check_hulls",
     "dump_hulls",
     "load_hulls",

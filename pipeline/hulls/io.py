@@ -15,6 +15,7 @@ than 3 distinct known keypoints, keypoints that lie in no plane.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import yaml
@@ -126,13 +127,20 @@ def parse_hulls(text: str, name: str, source: str | None = None) -> HullSet:
     return HullSet(name=name, categories=categories)
 
 
-def load_hulls(name_or_path: str | Path) -> HullSet:
-    """A built-in hull set by name (see ``BUILTIN_HULL_SETS``) or a hull file by path.
+def load_hulls(name_or_path: str | Path, categories: Sequence[str] = ()) -> HullSet:
+    """A built-in hull set by name (see ``BUILTIN_HULL_SETS``) or a hull file by path, restricted
+    to ``categories`` (in that order) when given; an unknown one raises
+    :class:`UnknownCategoryError`.
 
     A relative path not found from the working directory is looked up from the project root
     (where DVC runs the stages), so params.yaml's ``pipeline/hulls/builtin/...`` works from any
     directory.
     """
+    hulls = _load_all(name_or_path)
+    return hulls.select(list(categories)) if categories else hulls
+
+
+def _load_all(name_or_path: str | Path) -> HullSet:
     path = Path(name_or_path)
     if str(name_or_path) in BUILTIN_HULL_SETS:
         path = BUILTIN_DIR / f"{name_or_path}.yaml"

@@ -29,6 +29,10 @@ class HullError(UserError):
     """A hull file or hull set that breaks the format or the PPH rules."""
 
 
+class UnknownCategoryError(HullError):
+    """A category asked for that the hull set does not have."""
+
+
 @dataclass(frozen=True)
 class CategoryHull:
     """One category: ``keypoints`` in the category's order, ``planes`` name -> ordered polygon."""
@@ -195,4 +199,10 @@ class HullSet:
 
     def select(self, categories: list[str] | tuple[str, ...]) -> HullSet:
         """The sub-set with only ``categories``, in the given order."""
+        unknown = [c for c in categories if c not in self.categories]
+        if unknown:
+            raise UnknownCategoryError(
+                f"{unknown[0]!r} is not in hull set {self.name!r} "
+                f"(has {', '.join(self.category_names)})"
+            )
         return HullSet(self.name, {c: self[c] for c in categories})

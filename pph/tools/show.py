@@ -17,8 +17,8 @@ from pipeline.report.figures import (
     put_label,
     save_png,
 )
+from pph.data import build_hulls
 from pph.options import ParamsOpt, SetOpt, config_from, user_errors
-from stages.prepare import hulls_for
 
 
 @user_errors
@@ -35,7 +35,7 @@ def command(
     """Each sample twice: image with keypoints (hollow = invisible) and hull polygons, and the
     segmentation overlaid."""
     cfg = config_from(params, set_)
-    hulls = hulls_for(cfg.data)
+    hulls = build_hulls(cfg.data)
     ds = load_prepared(data, hulls)
     palette = class_palette(hulls.num_classes)
     tiles = []

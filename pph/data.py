@@ -1,0 +1,30 @@
+"""Config sections -> the data library's arguments: the run's hull set and the synthetic dataset.
+
+Apart from :mod:`pph.build` (model and training) so that ``prepare`` does not import the
+training code (and its dvc.yaml deps stay the data code).
+"""
+
+from __future__ import annotations
+
+from pipeline.errors import UserError
+from pipeline.hulls import HullSet, UnknownCategoryError, load_hulls
+from pph.config import Config, DataSection, as_dict
+
+
+def build_hulls(data: DataSection) -> HullSet:
+    """The hull set ``data.hulls`` names, restricted to ``data.categories`` when given."""
+    try:
+        return load_hulls(data.hulls, data.categories)
+    except UnknownCategoryError as exc:
+        raise UserError(f"data.categories: {exc}") from None
+
+
+def synth_config(cfg: Config):
+    """``data.synth`` and ``data.image_size`` as a :class:`pipeline.synth.SynthConfig`."""
+    from pipeline.synth import SynthConfig
+
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in as_dict(cfg.data.synth).items()}
+    try:
+        return SynthConfig(image_size=cfg.data.image_size, **values)
+    except ValueError as exc:
+        raise UserError(f"data.synth: {exc}") from None
