@@ -43,8 +43,6 @@ byte-identical to a single-process one (:func:`pipeline.pseudo.io.merge_shards`)
 from __future__ import annotations
 
 import contextlib
-import hashlib
-import json
 import os
 from collections.abc import Iterator
 from datetime import timedelta
@@ -52,6 +50,8 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
+
+from pipeline.runtime.fingerprint import fingerprint
 
 RANK_SEED_STRIDE = 1_000_003  # keeps the per-rank training seeds apart across epochs
 
@@ -269,16 +269,7 @@ def shard_positions(sample_ids: list[str], index: int, count: int, group: int = 
 def run_key(stage: str, config: dict, inputs: list[Path], **facts: Any) -> str:
     """A digest of what a shard's result depends on (stage, resolved config, input files and
     stage facts), stored in each staged part so that a merge refuses parts of another run."""
-    h = hashlib.sha256()
-    h.update(json.dumps({"stage": stage, "config": config, **facts}, sort_keys=True,
-                        default=str).encode())
-    for p in inputs:
-        p = Path(p)
-        files = sorted(q for q in p.rglob("*") if q.is_file()) if p.is_dir() else [p]
-        for f in files:
-            h.update(f.name.encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()[:32]
+    return fingerprint({"stage": stage, "config": config, **facts}, inputs)[:32]
 
 
 @contextlib.contextmanager
