@@ -1,5 +1,6 @@
 # The default profile: the main job, end to end on 2 CPU cores in minutes.
-# Every section maps onto a typed dataclass in pph/config.py; unknown keys are errors.
+# Every section maps onto a typed dataclass in pph/config.py; unknown keys are errors and every
+# key is required (the code holds no defaults: this file is their only source).
 # Other profiles (profiles/*.yaml) are overlays of the keys that differ:
 #   make repro PROFILE=tiny   ->   dvc exp run -S <each overlay key>=<value>
 
@@ -78,7 +79,6 @@ train:
   device: cpu                # auto | cpu | cuda (torchrun: rank r uses cuda:LOCAL_RANK)
   amp: false                 # mixed precision, CUDA only
   sync_batchnorm: false      # torchrun on CUDA: SyncBatchNorm over the global batch
-  augment_flip: false
   full_labels_no_segmentation: true
   fresh_start_each_recursion: true   # retrain from scratch on labeled + pseudo-labeled samples
                                      # (reports/benchmark_notes.md: fine-tuning kept r0's errors)

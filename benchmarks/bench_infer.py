@@ -12,8 +12,6 @@ Run as ``python -m benchmarks.bench_infer [--quick]``; writes ``reports/bench/in
 
 from __future__ import annotations
 
-import argparse
-import json
 import tempfile
 import time
 from pathlib import Path
@@ -21,15 +19,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from benchmarks.settings import committed_params, environment
+from benchmarks.settings import bench_main, committed_params
 from pipeline.hulls import load_hulls
 from pipeline.nets import build_model
 from pipeline.train.engine import mc_predict
 from pph.build import build_model_args
 from pph.config import load_config
 
-ROOT = Path(__file__).resolve().parents[1]
-REPORT = ROOT / "reports" / "bench" / "infer.json"
 GOAL = 5.0
 
 
@@ -71,7 +67,6 @@ def run(quick: bool = False) -> dict:
     t_full = time.perf_counter() - t0
     return {
         "benchmark": "infer",
-        **environment(),
         "settings": {
             "params": source,
             "n_dropout": n_dropout,
@@ -91,10 +86,8 @@ def run(quick: bool = False) -> dict:
     }
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true")
-    r = run(parser.parse_args(argv).quick)
+def show(r: dict) -> None:
+    """Print both sides' time per image and the speed-up."""
     print(f"MC inference, N_D={r['n_dropout']}, {r['images']} images, {r['threads']} threads")
     mc_ms, full_ms = r["mc_predict_s_per_image"] * 1e3, r["full_passes_s_per_image"] * 1e3
     print(f"  segmentation-only repetition (mc_predict): {mc_ms:8.1f} ms/image")
@@ -102,8 +95,10 @@ def main(argv: list[str] | None = None) -> None:
     print(
         f"  speed-up {r['speedup']:.1f}x (goal >= {GOAL}x: {'met' if r['goal_met'] else 'NOT met'})"
     )
-    REPORT.parent.mkdir(parents=True, exist_ok=True)
-    REPORT.write_text(json.dumps(r, indent=2) + "\n")
+
+
+def main(argv: list[str] | None = None) -> None:
+    bench_main(argv, __doc__, run, show, "infer", "8 images instead of 32")
 
 
 if __name__ == "__main__":

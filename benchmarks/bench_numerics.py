@@ -12,14 +12,14 @@ workspace's; image size, steps and sample counts are this benchmark's own), in s
   other kernels (the pin must win); with ``--emulate CPU`` (``qemu-x86_64 -cpu CPU``, e.g.
   ``Haswell-v4`` or ``EPYC-Rome``: a CPU without AVX-512) also pinned on the emulated CPU.
 
-Writes ``reports/bench/numerics.json``.
+Run as ``python -m benchmarks.bench_numerics [--quick] [--repeats N] [--emulate CPU]``;
+writes ``reports/bench/numerics.json``.
 """
 
 from __future__ import annotations
 
 import argparse
 import hashlib
-import json
 import os
 import shutil
 import statistics
@@ -29,11 +29,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchmarks.settings import committed_params, cpu_name
+from benchmarks.settings import ROOT, bench_main, committed_params, cpu_name
 from pipeline.runtime.numerics import AVX2_ENV
-
-ROOT = Path(__file__).resolve().parents[1]
-REPORT = ROOT / "reports" / "bench" / "numerics.json"
 
 DATA_SETS = (
     "data.n_train_per_category=16",
@@ -162,19 +159,15 @@ def digests(tmp: Path, data: Path, emulate: str | None) -> dict[str, str]:
     return out
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="one timing repeat")
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--emulate", metavar="CPU", help="also run pinned under qemu -cpu CPU")
-    args = parser.parse_args(argv)
+def run(quick: bool = False, repeats: int = 3, emulate: str | None = None) -> dict:
+    """Checkpoint digests in every setting, then the per-step cost (1 repeat when ``quick``)."""
     with tempfile.TemporaryDirectory() as name:
         tmp = Path(name)
         params, source = committed_params((tmp / SETTINGS).parent)
         small = prepare(tmp / "s32", params, 32)
-        hashes = digests(tmp, small, args.emulate)
+        hashes = digests(tmp, small, emulate)
         data = prepare(tmp / "s64", params, 64)
-        timing = cost(tmp, data, 1 if args.quick else args.repeats)
+        timing = cost(tmp, data, 1 if quick else repeats)
     native_capability = subprocess.run(
         [sys.executable, "-c", "import torch; print(torch.backends.cpu.get_cpu_capability())"],
         env=_env("native"),
@@ -182,7 +175,7 @@ def main(argv: list[str] | None = None) -> None:
         text=True,
         check=True,
     ).stdout.strip()
-    result = {
+    return {
         "benchmark": "numerics",
         "settings": {"params": source, "steps": [SHORT, LONG], "data": list(DATA_SETS)},
         "cpu": cpu_name(),
@@ -191,17 +184,29 @@ def main(argv: list[str] | None = None) -> None:
         "pinned_matches": sorted(k for k, v in hashes.items() if v == hashes["pinned"]),
         **timing,
     }
+
+
+def show(result: dict) -> None:
+    """Print the digests beside the pinned one and the per-step times."""
+    hashes = result["digests"]
     print(f"  CPU: {result['cpu']} (torch native capability {result['torch_native_capability']})")
     for key, value in hashes.items():
         same = "= pinned" if value == hashes["pinned"] else ""
         print(f"  {key:42s} {value[:16]} {same}")
-    med = timing["median_seconds_per_step"]
+    med = result["median_seconds_per_step"]
     print(
         f"  train step: pinned {med['avx2'] * 1e3:.1f} ms, native {med['native'] * 1e3:.1f} ms"
-        f" ({timing['slowdown']:.2f}x)"
+        f" ({result['slowdown']:.2f}x)"
     )
-    REPORT.parent.mkdir(parents=True, exist_ok=True)
-    REPORT.write_text(json.dumps(result, indent=2) + "\n")
+
+
+def _options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--emulate", metavar="CPU", help="also run pinned under qemu -cpu CPU")
+
+
+def main(argv: list[str] | None = None) -> None:
+    bench_main(argv, __doc__, run, show, "numerics", "one timing repeat", _options)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Planar-map rasteriser speed beside cv2.fillPoly, single core, 64 x 64 images.
 
 Run as ``python -m benchmarks.bench_raster [--quick]``; prints a table and writes
-``reports/bench/raster.json``. ``run(quick)`` returns the same figures for an aggregate runner.
+``reports/bench/raster.json`` (``run(quick)`` returns its figures).
 
 * fillPoly: N object-sized random quads (integer vertices), one call each into a reused 64 x 64
   uint8 image zeroed before each call (an honest per-plane fill, allocation excluded).
@@ -13,24 +13,19 @@ Run as ``python -m benchmarks.bench_raster [--quick]``; prints a table and write
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 import cv2
-import numba
 import numpy as np
 
+from benchmarks.settings import ROOT, bench_main, best_of
 from pipeline.ops.raster import render_planar_maps
 
 SIZE = 64
-REPORT = Path(__file__).resolve().parents[1] / "reports" / "bench" / "raster.json"
 
 
 def _polygon(rng: np.random.Generator, centre: np.ndarray, n: int) -> np.ndarray:
@@ -71,15 +66,6 @@ def make_hulls(rng: np.random.Generator, n_batch: int, n_planes: int):
     return vertices, depths, planes
 
 
-def _best_of(fn, repeats: int) -> float:
-    best = np.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - start)
-    return best
-
-
 def _cold_compile_seconds() -> float:
     """First-call time in a fresh interpreter with an empty numba cache (compile included)."""
     code = ("import time, numpy as np; from pipeline.ops.raster import render_planar_maps as r; "
@@ -90,7 +76,7 @@ def _cold_compile_seconds() -> float:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
         out = subprocess.run([sys.executable, "-c", code], env=env, check=True,
                              capture_output=True, text=True,
-                             cwd=Path(__file__).resolve().parents[1])
+                             cwd=ROOT)
     return float(out.stdout.strip().splitlines()[-1])
 
 
@@ -117,12 +103,12 @@ def run(quick: bool = False) -> dict:
     first_call = time.perf_counter() - start
 
     fill_all()  # warm-up
-    fill_s = _best_of(fill_all, repeats)
+    fill_s = best_of(fill_all, repeats)
     out = render_planar_maps(vertices, depths, planes, SIZE, SIZE)
-    render_s = _best_of(lambda: render_planar_maps(vertices, depths, planes, SIZE, SIZE),
-                        repeats)
-    lean_s = _best_of(lambda: render_planar_maps(vertices, depths, planes, SIZE, SIZE,
-                                                 return_masks=False), repeats)
+    render_s = best_of(lambda: render_planar_maps(vertices, depths, planes, SIZE, SIZE),
+                       repeats)
+    lean_s = best_of(lambda: render_planar_maps(vertices, depths, planes, SIZE, SIZE,
+                                                return_masks=False), repeats)
 
     fill_rate = n_total / fill_s
     render_rate = n_total / render_s
@@ -142,18 +128,11 @@ def run(quick: bool = False) -> dict:
         "first_call_s": first_call,
         "cold_compile_s": None if quick else _cold_compile_seconds(),
         "repeats": repeats,
-        "quick": quick,
-        "versions": {"numpy": np.__version__, "numba": numba.__version__,
-                     "opencv": cv2.__version__, "python": platform.python_version()},
-        "machine": platform.processor() or platform.machine(),
     }
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="fewer planes and repeats")
-    args = parser.parse_args(argv)
-    result = run(quick=args.quick)
+def show(result: dict) -> None:
+    """Print the table of :func:`run`'s figures."""
     cold = result["cold_compile_s"]
     print(f"{result['planes']} planes at {SIZE}x{SIZE}, one thread, best of {result['repeats']}")
     print(f"{'method':<34}{'planes/s':>12}")
@@ -165,9 +144,10 @@ def main(argv: list[str] | None = None) -> None:
     print(f"mean plane area {result['mean_plane_area_px']:.0f} px; first call "
           f"{result['first_call_s']:.2f} s; cold compile "
           + ("skipped" if cold is None else f"{cold:.2f} s"))
-    REPORT.parent.mkdir(parents=True, exist_ok=True)
-    REPORT.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"wrote {REPORT}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    bench_main(argv, __doc__, run, show, "raster", "fewer planes and repeats")
 
 
 if __name__ == "__main__":

@@ -12,18 +12,14 @@ Run after ``make repro``: ``python -m benchmarks.bench_recursion``; writes
 
 from __future__ import annotations
 
-import argparse
-import json
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-from benchmarks.settings import SkipBenchmark, committed_params, environment
+from benchmarks.settings import ROOT, SkipBenchmark, bench_main, committed_params
 
-ROOT = Path(__file__).resolve().parents[1]
-REPORT = ROOT / "reports" / "bench" / "recursion.json"
 GOAL_SHARE = 0.10
 
 
@@ -132,6 +128,7 @@ def _commands(tmp: Path) -> list[tuple[str, list[str]]]:
 
 
 def run(quick: bool = False) -> dict:
+    """Each stage's wall time (``quick`` changes nothing: the stages are the profile's)."""
     if not (ROOT / "models" / "r0" / "model.pt").is_file():
         raise SkipBenchmark("bench_recursion: run `make repro` first (needs models/r0/model.pt)")
     times = {}
@@ -144,7 +141,6 @@ def run(quick: bool = False) -> dict:
     total = sum(times.values())
     return {
         "benchmark": "recursion",
-        **environment(),
         "settings": {"params": source, "recursion": "r1"},
         "stage_seconds": times,
         "total_seconds": total,
@@ -154,18 +150,18 @@ def run(quick: bool = False) -> dict:
     }
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="accepted for the aggregate runner")
-    r = run(parser.parse_args(argv).quick)
+def show(r: dict) -> None:
+    """Print each stage's wall time and the share of ``search``."""
     for name, t in r["stage_seconds"].items():
         print(f"  {name:9s} {t:8.1f} s")
     print(
         f"  total     {r['total_seconds']:8.1f} s; search share {r['search_share']:.1%} "
         f"(goal <= {GOAL_SHARE:.0%}: {'met' if r['goal_met'] else 'NOT met'})"
     )
-    REPORT.parent.mkdir(parents=True, exist_ok=True)
-    REPORT.write_text(json.dumps(r, indent=2) + "\n")
+
+
+def main(argv: list[str] | None = None) -> None:
+    bench_main(argv, __doc__, run, show, "recursion", "accepted for the aggregate runner")
 
 
 if __name__ == "__main__":

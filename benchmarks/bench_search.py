@@ -1,7 +1,7 @@
 """2D pseudo-target search speed beside its floor, bare cv2.fillPoly calls, 64 x 64, one thread.
 
 Run as ``python -m benchmarks.bench_search [--quick]``; prints a table and writes
-``reports/bench/search.json``. ``run(quick)`` returns the same figures for an aggregate runner.
+``reports/bench/search.json`` (``run(quick)`` returns its figures).
 
 Workload: a cube (6 planes, 3 visible; a typical object) whose ground-truth planar map is the
 pseudo-label (10 % of the pixels uncertain), predictions 2 px off the truth, a batch of B = 16
@@ -16,17 +16,11 @@ samples of the category per call, n_Q = 32 and 64 candidates, sigma 0.64 px (0.0
 
 from __future__ import annotations
 
-import argparse
-import json
-import platform
-import time
-from pathlib import Path
-
 import cv2
-import numba
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from benchmarks.settings import bench_main, best_of
 from pipeline.ops.raster import render_planar_maps
 from pipeline.pseudo.search import draw_noise, search_pseudo_targets
 
@@ -34,7 +28,6 @@ SIZE = 64
 N_BATCH = 16
 SIGMA_PX = 0.01 * SIZE
 GOAL_RATIO = 4.0
-REPORT = Path(__file__).resolve().parents[1] / "reports" / "bench" / "search.json"
 CUBE_PLANES = np.array([[0, 1, 3, 2], [4, 5, 7, 6], [0, 1, 5, 4], [2, 3, 7, 6],
                         [0, 2, 6, 4], [1, 3, 7, 5]])
 
@@ -52,15 +45,6 @@ def make_batch(rng: np.random.Generator, n_batch: int):
     return pred, np.repeat(z[None], n_batch, axis=0), labels, xy
 
 
-def _best_of(fn, repeats: int) -> float:
-    best = np.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - start)
-    return best
-
-
 def _time_one(n_q: int, rng: np.random.Generator, repeats: int) -> dict:
     pred, depths, labels, truth = make_batch(rng, N_BATCH)
     noise = draw_noise(rng, N_BATCH, n_q, 8, SIGMA_PX)
@@ -69,13 +53,13 @@ def _time_one(n_q: int, rng: np.random.Generator, repeats: int) -> dict:
         return search_pseudo_targets(pred, depths, labels, CUBE_PLANES, 0, n_q, noise=noise)
 
     res = search()  # JIT warm-up
-    search_s = _best_of(search, repeats) / N_BATCH
+    search_s = best_of(search, repeats) / N_BATCH
 
     cand = np.concatenate([pred[:, None], pred[:, None] + noise], axis=1)  # (B, n_Q + 1, 8, 2)
     flat = cand.reshape(-1, 8, 2)
     flat_depths = np.repeat(depths, n_q + 1, axis=0)
-    render_s = _best_of(lambda: render_planar_maps(flat, flat_depths, CUBE_PLANES, SIZE, SIZE,
-                                                   return_masks=False), repeats) / N_BATCH
+    render_s = best_of(lambda: render_planar_maps(flat, flat_depths, CUBE_PLANES, SIZE, SIZE,
+                                                  return_masks=False), repeats) / N_BATCH
 
     polys = [[np.round(m[plane]).astype(np.int32) for plane in CUBE_PLANES] for m in flat]
     image = np.zeros((SIZE, SIZE), np.uint8)
@@ -87,7 +71,7 @@ def _time_one(n_q: int, rng: np.random.Generator, repeats: int) -> dict:
                 cv2.fillPoly(image, [poly], 1)
 
     floor()
-    floor_s = _best_of(floor, repeats) / N_BATCH
+    floor_s = best_of(floor, repeats) / N_BATCH
     err_pred = float(np.linalg.norm(pred - truth, axis=-1).mean())
     err_tgt = float(np.linalg.norm(res.targets - truth, axis=-1).mean())
     return {
@@ -118,18 +102,11 @@ def run(quick: bool = False) -> dict:
         "goal_ratio": GOAL_RATIO,
         "goal_met": all(r["goal_within_4x_met"] for r in rows),
         "repeats": repeats,
-        "quick": quick,
-        "versions": {"numpy": np.__version__, "numba": numba.__version__,
-                     "opencv": cv2.__version__, "python": platform.python_version()},
-        "machine": platform.processor() or platform.machine(),
     }
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="fewer repeats")
-    args = parser.parse_args(argv)
-    r = run(quick=args.quick)
+def show(r: dict) -> None:
+    """Print the table of :func:`run`'s figures."""
     print(f"pseudo-target search, cube (6 planes) at {SIZE}x{SIZE}, batch {r['batch']}, "
           f"one thread, best of {r['repeats']}; ms per sample")
     print(f"{'n_Q':>4}{'planes':>8}{'search':>9}{'(render)':>10}{'fillPoly floor':>16}"
@@ -140,9 +117,10 @@ def main(argv: list[str] | None = None) -> None:
               f"{row['fillpoly_floor_ms_per_sample']:>16.3f}"
               f"{row['ratio_search_over_floor']:>7.2f}{row['goal_within_4x_met']!s:>9}"
               f"{row['mean_error_prediction_px']:>11.2f} -> {row['mean_error_targets_px']:.2f}")
-    REPORT.parent.mkdir(parents=True, exist_ok=True)
-    REPORT.write_text(json.dumps(r, indent=2) + "\n")
-    print(f"wrote {REPORT}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    bench_main(argv, __doc__, run, show, "search", "fewer repeats")
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Synthetic-dataset generator speed: images per second at 64 x 64 on one core.
 
 Run as ``python -m benchmarks.bench_synth [--quick]``; prints a table and writes
-``reports/bench/synth.json``. ``run(quick)`` returns the same figures for an aggregate runner.
+``reports/bench/synth.json`` (``run(quick)`` returns its figures).
 
 For every category of the built-in hull set ``synthetic``, ``generate`` makes N images (best of
 a few repeats, after a warm-up call that JIT-loads the rasteriser); the overall rate is the total
@@ -12,31 +12,14 @@ Goal: at least 200 images/s over all categories.
 
 from __future__ import annotations
 
-import argparse
-import json
-import platform
-import time
-from pathlib import Path
-
 import cv2
-import numba
-import numpy as np
 
+from benchmarks.settings import bench_main, best_of
 from pipeline.hulls import load_hulls
 from pipeline.ops.raster import render_planar_maps
 from pipeline.synth import CATEGORIES, SynthConfig, generate
 
-REPORT = Path(__file__).resolve().parents[1] / "reports" / "bench" / "synth.json"
 GOAL = 200.0  # images / s
-
-
-def _best_of(fn, repeats: int) -> float:
-    best = np.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - start)
-    return best
 
 
 def run(quick: bool = False) -> dict:
@@ -50,10 +33,10 @@ def run(quick: bool = False) -> dict:
     per_category = {}
     total_s = raster_total_s = 0.0
     for c in CATEGORIES:
-        seconds = _best_of(lambda c=c: generate(hulls, c, n, seed=1, config=config), repeats)
+        seconds = best_of(lambda c=c: generate(hulls, c, n, seed=1, config=config), repeats)
         s = generate(hulls, c, n, seed=1, config=config)
         planes = hulls.categories[c].local_planes()
-        raster_s = _best_of(lambda s=s, planes=planes: render_planar_maps(
+        raster_s = best_of(lambda s=s, planes=planes: render_planar_maps(
             s.keypoints_2d, s.keypoints_3d[..., 2], planes, config.image_size,
             config.image_size, return_masks=False), repeats)
         per_category[c] = {
@@ -75,18 +58,11 @@ def run(quick: bool = False) -> dict:
         "goal_met": bool(rate >= GOAL),
         "threads": {"opencv": cv2.getNumThreads(), "numba": "single-threaded kernel"},
         "repeats": repeats,
-        "quick": quick,
-        "versions": {"numpy": np.__version__, "numba": numba.__version__,
-                     "opencv": cv2.__version__, "python": platform.python_version()},
-        "machine": platform.processor() or platform.machine(),
     }
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="fewer images and repeats")
-    args = parser.parse_args(argv)
-    result = run(quick=args.quick)
+def show(result: dict) -> None:
+    """Print the table of :func:`run`'s figures."""
     size = result["image_size"]
     print(f"{result['images_per_category']} images per category at {size}x{size}, one thread, "
           f"best of {result['repeats']}")
@@ -97,9 +73,10 @@ def main(argv: list[str] | None = None) -> None:
               f"{r['object_fraction']:>11.1%}{r['visible_fraction']:>12.1%}")
     print(f"{'all':<14}{result['images_per_s']:>10,.0f}{result['raster_share']:>14.1%}")
     print(f"goal {GOAL:,.0f} images/s met: {result['goal_met']}")
-    REPORT.parent.mkdir(parents=True, exist_ok=True)
-    REPORT.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"wrote {REPORT}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    bench_main(argv, __doc__, run, show, "synth", "fewer images and repeats")
 
 
 if __name__ == "__main__":

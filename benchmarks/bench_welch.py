@@ -1,7 +1,7 @@
 """Welch t-test speed and agreement: pipeline.pseudo.welch beside scipy.stats.ttest_ind.
 
 Run as ``python -m benchmarks.bench_welch [--quick]``; prints a table and writes
-``reports/bench/welch.json``. ``run(quick)`` returns the same figures for an aggregate runner.
+``reports/bench/welch.json`` (``run(quick)`` returns its figures).
 
 Both functions get the same float64 arrays: the N_D = 50 MC-dropout logits of the two most
 probable classes of one 64 x 64 image, ``(50, 64, 64)`` each (random, correlated like logits of
@@ -11,22 +11,16 @@ and p-values equal to 1e-9.
 
 from __future__ import annotations
 
-import argparse
-import json
-import platform
-import time
 import warnings
-from pathlib import Path
 
 import numpy as np
-import scipy
 from scipy import stats
 
+from benchmarks.settings import bench_main, best_of
 from pipeline.pseudo.welch import welch_t_test
 
 N_D, SIZE = 50, 64
 P_TOL = 1e-9
-REPORT = Path(__file__).resolve().parents[1] / "reports" / "bench" / "welch.json"
 
 
 def make_logits(rng: np.random.Generator, n_images: int) -> tuple[np.ndarray, np.ndarray]:
@@ -37,15 +31,6 @@ def make_logits(rng: np.random.Generator, n_images: int) -> tuple[np.ndarray, np
     a = 2.0 + gap + shared + rng.normal(0.0, 0.5, shape)
     b = 1.8 + shared + rng.normal(0.0, 0.5, shape)
     return a.astype(np.float32).astype(np.float64), b.astype(np.float32).astype(np.float64)
-
-
-def _best_of(fn, repeats: int) -> float:
-    best = np.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - start)
-    return best
 
 
 def _scipy(a, b):
@@ -77,8 +62,8 @@ def run(quick: bool = False) -> dict:
         for i in range(n_images):
             _scipy(a[i], b[i])
 
-    ours_s = _best_of(ours, repeats) / n_images
-    scipy_s = _best_of(theirs, repeats) / n_images
+    ours_s = best_of(ours, repeats) / n_images
+    scipy_s = best_of(theirs, repeats) / n_images
     return {
         "shape": [N_D, SIZE, SIZE],
         "images": n_images,
@@ -91,18 +76,11 @@ def run(quick: bool = False) -> dict:
         "goal_not_slower_met": bool(ours_s <= scipy_s),
         "goal_p_equal_1e-9_met": bool(max_dp <= P_TOL),
         "repeats": repeats,
-        "quick": quick,
-        "versions": {"numpy": np.__version__, "scipy": scipy.__version__,
-                     "python": platform.python_version()},
-        "machine": platform.processor() or platform.machine(),
     }
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="fewer images and repeats")
-    args = parser.parse_args(argv)
-    r = run(quick=args.quick)
+def show(r: dict) -> None:
+    """Print the table of :func:`run`'s figures."""
     print(f"Welch t-test on ({N_D}, {SIZE}, {SIZE}) float64 logits, best of {r['repeats']}, "
           f"{r['images']} images")
     print(f"{'method':<40}{'ms/image':>10}")
@@ -112,9 +90,10 @@ def main(argv: list[str] | None = None) -> None:
           f"max |p - p_scipy| {r['max_abs_p_difference']:.2e} "
           f"(goal <= 1e-9: {r['goal_p_equal_1e-9_met']}); "
           f"max rel t difference {r['max_rel_t_difference']:.2e}")
-    REPORT.parent.mkdir(parents=True, exist_ok=True)
-    REPORT.write_text(json.dumps(r, indent=2) + "\n")
-    print(f"wrote {REPORT}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    bench_main(argv, __doc__, run, show, "welch", "fewer images and repeats")
 
 
 if __name__ == "__main__":

@@ -24,12 +24,12 @@ before and after. Writes ``reports/bench/search_quality_<labels>[_oracle].json``
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 import numpy as np
 
+from benchmarks.settings import ROOT, bench_main
 from pipeline.data.prepared import load_prepared
 from pipeline.eval.metrics import aggregate_per_category
 from pipeline.pseudo.io import align, decode_maps, read_artifact, read_mc
@@ -38,7 +38,6 @@ from pipeline.pseudo.quality import direction_accuracy, true_direction
 from pph.data import build_hulls
 from pph.options import config_from
 
-ROOT = Path(__file__).resolve().parents[1]
 LABELS = ("pseudo", "mc-certain", "mc-all", "gt")
 # (rounds, candidates, sigma start, sigma end) in normalised units; 0.01 = 0.64 px at 64 px
 SETTINGS = [(1, 32, 0.01, 0.01), (1, 32, 0.03, 0.03), (5, 32, 0.01, 0.01),
@@ -162,21 +161,8 @@ def run(recursion: str = "r1", labels: str = "pseudo", direction: str = "chosen"
     return out
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("-r", "--recursion", default="r1")
-    parser.add_argument("--labels", choices=LABELS, default="pseudo")
-    parser.add_argument("--gt-labels", action="store_true", help="same as --labels gt")
-    parser.add_argument("--direction", choices=("chosen", "oracle"), default="chosen")
-    parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--data-dir", type=Path, default=ROOT / "data",
-                        help="directory holding prepared/ and <rK>/{mc,filtered}")
-    parser.add_argument("--params", type=Path, default=ROOT / "params.yaml",
-                        help="params file whose search.* is the breakdown's setting (keep it "
-                             "stable: a running `dvc exp run` rewrites params.yaml)")
-    a = parser.parse_args(argv)
-    labels = "gt" if a.gt_labels else a.labels
-    r = run(a.recursion, labels, a.direction, a.quick, a.data_dir, a.params)
+def show(r: dict) -> None:
+    """Print the prediction's error, one row per setting, then the breakdown."""
     p = r["prediction_error_px"]
     print(f"{r['recursion']}, {r['n_samples']} unlabeled samples, labels: {r['labels']}, "
           f"direction: {r['direction']} (chosen = oracle for {r['direction_accuracy']:.1%}); "
@@ -194,10 +180,29 @@ def main(argv: list[str] | None = None) -> None:
     print(f"keypoints by eq. 6 plane, setting {b['setting']} (share, error before -> after px):")
     for name, g in b["groups"].items():
         print(f"  {name:18s} {g['share']:6.1%} {g['before_px']:6.2f} -> {g['after_px']:6.2f}")
-    suffix = labels.replace("-", "_") + ("_oracle" if a.direction == "oracle" else "")
-    path = ROOT / "reports" / "bench" / f"search_quality_{suffix}.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(r, indent=2) + "\n")
+
+
+def report_name(r: dict) -> str:
+    """``search_quality_<labels>[_oracle]``: one report per scoring and direction."""
+    return ("search_quality_" + r["labels"].replace("-", "_")
+            + ("_oracle" if r["direction"] == "oracle" else ""))
+
+
+def _options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("-r", "--recursion", default="r1")
+    parser.add_argument("--labels", choices=LABELS, default="pseudo")
+    parser.add_argument("--gt-labels", dest="labels", action="store_const", const="gt",
+                        help="same as --labels gt")
+    parser.add_argument("--direction", choices=("chosen", "oracle"), default="chosen")
+    parser.add_argument("--data-dir", type=Path, default=ROOT / "data",
+                        help="directory holding prepared/ and <rK>/{mc,filtered}")
+    parser.add_argument("--params", type=Path, default=ROOT / "params.yaml",
+                        help="params file whose search.* is the breakdown's setting (keep it "
+                             "stable: a running `dvc exp run` rewrites params.yaml)")
+
+
+def main(argv: list[str] | None = None) -> None:
+    bench_main(argv, __doc__, run, show, report_name, "two settings instead of nine", _options)
 
 
 if __name__ == "__main__":

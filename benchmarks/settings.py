@@ -1,19 +1,27 @@
-"""What a benchmark measures: the committed settings, and the machine it ran on.
+"""What every benchmark shares: the committed settings, the machine header, the timer and main.
 
 A benchmark must measure the setting it names whatever the workspace holds (``dvc exp run``
 rewrites the workspace's ``params.yaml`` with its own values), so the settings come from
-``params.yaml`` as committed at ``HEAD``; each benchmark records them and the machine in its
-JSON.
+``params.yaml`` as committed at ``HEAD`` (:func:`committed_params`). A benchmark module is a
+``run(quick, **options) -> dict`` of figures, a ``show(record)`` printer and a ``main(argv)``
+that hands both to :func:`bench_main`, which parses ``--quick`` (and the module's own options),
+adds ``quick`` and :func:`environment` (versions, CPU, numerics mode) to the figures, prints
+them and writes ``reports/bench/<name>.json``.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import os
 import platform
 import subprocess
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+REPORTS = ROOT / "reports" / "bench"
 
 
 class SkipBenchmark(SystemExit):
@@ -74,3 +82,45 @@ def environment() -> dict:
         "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "torch_threads": torch.get_num_threads(),
     }
+
+
+def best_of(fn: Callable[[], object], repeats: int) -> float:
+    """The shortest wall time of ``repeats`` calls of ``fn``, seconds."""
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def bench_main(
+    argv: list[str] | None,
+    doc: str,
+    run: Callable[..., dict],
+    show: Callable[[dict], None],
+    name: str | Callable[[dict], str],
+    quick_help: str,
+    extra_args: Callable[[argparse.ArgumentParser], None] | None = None,
+) -> dict:
+    """A benchmark's command line: parse, run, record, print, write; return the record.
+
+    ``doc``'s first line is the ``--help`` description. ``extra_args`` adds the benchmark's own
+    options to the parser; each reaches ``run`` as the keyword of its ``dest``, beside
+    ``quick``. The record is ``run``'s figures, then ``quick``, then :func:`environment`'s keys;
+    ``show`` prints it before it is written to ``reports/bench/<name>.json`` (``name`` may be a
+    function of the record, for a benchmark whose file depends on its options).
+    """
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help=quick_help)
+    if extra_args is not None:
+        extra_args(parser)
+    options = vars(parser.parse_args(argv))
+    quick = options.pop("quick")
+    record = {**run(quick=quick, **options), "quick": quick, **environment()}
+    show(record)
+    path = REPORTS / f"{name(record) if callable(name) else name}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(record, indent=2) + "\n")
+    print(f"wrote {path}")
+    return record

@@ -22,7 +22,8 @@ Outputs per image ``i`` of category ``z`` (``k_z`` local keypoints, hull order):
   (:func:`pipeline.pseudo.visibility.estimate_visibility`); ``depth_direction[i]`` is that
   direction (+1 as predicted, -1 reversed);
 - ``keypoints_3d[i]`` ``(k_z, 3)``: camera frame in source pixel units (C3DPO's protocol as in
-  ``pph evaluate``: x, y = the 2D estimate, z = the lifted depth scaled to source pixels);
+  ``pph evaluate``, :func:`pipeline.eval.evaluation.keypoints_px`: x, y = the 2D estimate,
+  z = the lifted depth scaled to source pixels);
 - ``keypoints_3d_lifted[i]`` ``(k_z, 3)``: the lifter's own camera-frame output (x, y its
   reprojection, not the 2D estimate), source pixel units;
 - ``canonical_3d[i]`` ``(k_z, 3)``: the lifter's canonical-frame shape (network units);
@@ -47,9 +48,10 @@ from tqdm import tqdm
 
 from pipeline.data.pascal3d import CropWindow, crop_image, crop_window
 from pipeline.errors import DataError, UserError
+from pipeline.eval.evaluation import keypoints_px
 from pipeline.hulls import HullSet, load_hulls
 from pipeline.nets import ModelArgs, PPHNet, build_model
-from pipeline.ops.coords import points3d_to_pixels, to_pixels
+from pipeline.ops.coords import points3d_to_pixels
 from pipeline.train.checkpoint import load_checkpoint
 
 __all__ = [
@@ -286,8 +288,7 @@ class PPHPredictor:
                 seed=seed,
             )
             seg_a = mcp.labels
-        kp2_px = to_pixels(kp2n_a, s)  # network pixels, as pph evaluate
-        depth = kp3n_a[..., 2] * s
+        kp2_px, kp3_px = keypoints_px(kp2n_a, kp3n_a, s)  # network pixels, as pph evaluate
         lists = (
             "image_shapes",
             "keypoint_names",
@@ -313,7 +314,7 @@ class PPHPredictor:
             h, w = np.asarray(img).shape[:2]
             sl = self.hulls.keypoint_slice(cat)
             net2 = kp2_px[i, sl].astype(np.float64)
-            net3 = np.concatenate([net2, depth[i, sl, None].astype(np.float64)], axis=1)
+            net3 = kp3_px[i, sl]
             res.image_shapes.append((h, w))
             res.keypoint_names.append(list(self.hulls[cat].keypoints))
             res.keypoints_2d_network.append(net2)

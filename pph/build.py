@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
+from typing import Any
+
 import torch
 
 from pipeline.hulls import HullSet
 from pipeline.nets import ModelArgs
 from pipeline.train.engine import TrainArgs
 from pipeline.train.losses import LossWeights
-from pph.config import Config
+from pph.config import Config, TrainSection, as_dict
 
 
 def uses_segmentation(cfg: Config) -> bool:
@@ -16,34 +19,27 @@ def uses_segmentation(cfg: Config) -> bool:
     return not (cfg.data.labeled_fraction >= 1.0 and cfg.train.full_labels_no_segmentation)
 
 
+def _same_named(cls: type, section: Any) -> dict[str, Any]:
+    """The values of ``section`` for the fields of dataclass ``cls`` that it has by name."""
+    names = {f.name for f in dataclasses.fields(section)}
+    return {f.name: getattr(section, f.name) for f in dataclasses.fields(cls) if f.name in names}
+
+
 def build_model_args(cfg: Config, hulls: HullSet) -> ModelArgs:
-    m = cfg.model
+    """``model`` (every key is a :class:`ModelArgs` field of the same name) plus the fields the
+    data fixes: keypoint and class counts, image size and the segmentation branch."""
     return ModelArgs(
         num_keypoints=hulls.num_keypoints,
         num_seg_classes=hulls.num_classes,
         image_size=cfg.data.image_size,
-        backbone=m.backbone,
-        backbone_weights=m.backbone_weights,
-        freeze_backbone=m.freeze_backbone,
-        d_model=m.d_model,
-        n_heads=m.n_heads,
-        n_encoder_layers=m.n_encoder_layers,
-        n_decoder_layers=m.n_decoder_layers,
-        dim_feedforward=m.dim_feedforward,
-        transformer_dropout=m.transformer_dropout,
-        seg_channels=m.seg_channels,
-        seg_dropout=m.seg_dropout,
-        coordconv=m.coordconv,
         with_segmentation=uses_segmentation(cfg),
-        lifter_width=m.lifter_width,
-        lifter_layers=m.lifter_layers,
-        shape_basis=m.shape_basis,
-        context_dim=m.context_dim,
-        lifter_input_scale=m.lifter_input_scale,
-        n_canonical_rotations=m.n_canonical_rotations,
-        inplane_augment_angle=m.inplane_augment_angle,
-        detach_lifter_input=m.detach_lifter_input,
+        **as_dict(cfg.model),
     )
+
+
+def build_loss_weights(train: TrainSection) -> LossWeights:
+    """``train.w_2d``, ``w_seg``, ``w_reproj``, ``w_canon`` (the :class:`LossWeights` fields)."""
+    return LossWeights(**_same_named(LossWeights, train))
 
 
 def resolve_device(name: str) -> str:
@@ -57,22 +53,19 @@ def resolve_device(name: str) -> str:
 
 
 def build_train_args(cfg: Config, recursion: str = "r0") -> TrainArgs:
-    t = cfg.train
-    return TrainArgs(
-        epochs=t.epochs if recursion == "r0" else t.recursion_epochs,
-        steps_per_epoch=t.steps_per_epoch,
-        batch_size=t.batch_size,
-        unlabeled_fraction=t.unlabeled_fraction,
-        lr=t.lr if recursion == "r0" or t.fresh_start_each_recursion else t.recursion_lr,
-        weight_decay=t.weight_decay,
-        lr_decay_epochs=tuple(t.lr_decay_epochs),
-        weights=LossWeights(w_2d=t.w_2d, w_seg=t.w_seg, w_reproj=t.w_reproj, w_canon=t.w_canon),
-        w_unlabeled=t.w_unlabeled,
-        seed=t.seed,
-        device=resolve_device(t.device),
-        amp=t.amp,
-        sync_batchnorm=t.sync_batchnorm,
-    )
+    """``train`` for ``recursion``: the same-named keys, plus the recursion's epochs
+    (``recursion_epochs`` when r > 0) and learning rate (``recursion_lr`` when r > 0 fine-tunes),
+    the loss weights and the resolved device."""
+    train = cfg.train
+    first_run = recursion == "r0"
+    derived = {
+        "epochs": train.epochs if first_run else train.recursion_epochs,
+        "lr": train.lr if first_run or train.fresh_start_each_recursion else train.recursion_lr,
+        "lr_decay_epochs": tuple(train.lr_decay_epochs),
+        "weights": build_loss_weights(train),
+        "device": resolve_device(train.device),
+    }
+    return TrainArgs(**(_same_named(TrainArgs, train) | derived))
 
 
 def set_threads(cfg: Config) -> None:

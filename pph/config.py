@@ -1,9 +1,11 @@
 """Typed configuration: every ``params.yaml`` section maps onto a frozen dataclass.
 
-This is the only module that reads ``params.yaml``. Unknown keys and wrong types stop with one
-line naming the file and the dotted key. Stage commands take ``--params FILE`` and repeatable
-``--set section.key=value`` overrides (values parsed as YAML scalars/lists, so
-``--set train.epochs=3`` is an int and ``--set data.categories=[car,chair]`` a list).
+This is the only module that reads ``params.yaml``, the only source of default values: the
+section dataclasses carry types, no defaults, so the file must hold every key. Unknown, missing
+and wrongly typed keys stop with one line naming the file and the dotted key. Stage commands
+take ``--params FILE`` and repeatable ``--set section.key=value`` overrides (values parsed as
+YAML scalars/lists, so ``--set train.epochs=3`` is an int and ``--set data.categories=[car,chair]``
+a list).
 
 Profiles: ``params.yaml`` is the ``default`` profile. ``profiles/<name>.yaml`` holds an overlay
 (a nested mapping of the keys that differ); :func:`profile_overrides` turns it into dotted
@@ -15,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import types
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
@@ -38,128 +40,131 @@ class SynthSection:
     """Knobs of the procedural dataset, one-to-one with ``pipeline.synth.SynthConfig``
     (angles in degrees, sizes as fractions of the image side, ranges as [low, high])."""
 
-    elevation_range: list[float] = field(default_factory=lambda: [0.0, 40.0])
-    max_tilt: float = 10.0
-    fill_range: list[float] = field(default_factory=lambda: [0.55, 0.85])
-    translation_jitter: float = 0.08
-    truncation_prob: float = 0.1
-    truncation_range: list[float] = field(default_factory=lambda: [0.15, 0.4])
-    shape_scale: float = 1.0
-    colour_jitter: float = 0.1
-    light_jitter: float = 0.35
-    noise_std_range: list[float] = field(default_factory=lambda: [1.0, 5.0])
-    blur_sigma_range: list[float] = field(default_factory=lambda: [0.35, 0.8])
-    visibility_tol: float = 1.0
+    elevation_range: list[float]
+    max_tilt: float
+    fill_range: list[float]
+    translation_jitter: float
+    truncation_prob: float
+    truncation_range: list[float]
+    shape_scale: float
+    colour_jitter: float
+    light_jitter: float
+    noise_std_range: list[float]
+    blur_sigma_range: list[float]
+    visibility_tol: float
 
 
 @dataclass(frozen=True)
 class Pascal3DSection:
     """C3DPO's pre-processed PASCAL3D+ (used when ``data.source == pascal3d``)."""
 
-    train_json: str = "data/pascal3d/pascal3d_train.json"
-    val_json: str = "data/pascal3d/pascal3d_val.json"
-    image_root: str = "data/pascal3d/images"
-    bbox_enlarge: float = 1.1
-    missing_images: Literal["stop", "skip"] = "stop"
+    train_json: str
+    val_json: str
+    image_root: str
+    bbox_enlarge: float
+    missing_images: Literal["stop", "skip"]
 
 
 @dataclass(frozen=True)
 class DataSection:
-    source: Literal["synthetic", "pascal3d"] = "synthetic"
-    hulls: str = "synthetic"
-    categories: list[str] = field(default_factory=list)  # empty: every category of the hulls
-    image_size: int = 64
-    n_train_per_category: int = 300
-    n_test_per_category: int = 60
-    labeled_fraction: float = 0.1
-    seed: int = 0
-    synth: SynthSection = field(default_factory=SynthSection)
-    pascal3d: Pascal3DSection = field(default_factory=Pascal3DSection)
+    source: Literal["synthetic", "pascal3d"]
+    hulls: str
+    categories: list[str]  # empty: every category of the hulls
+    image_size: int
+    n_train_per_category: int
+    n_test_per_category: int
+    labeled_fraction: float
+    seed: int
+    synth: SynthSection
+    pascal3d: Pascal3DSection
 
 
 @dataclass(frozen=True)
 class ModelSection:
-    backbone: Literal["compact", "resnet18", "resnet50"] = "compact"
-    backbone_weights: str | None = None
-    freeze_backbone: bool = False
-    d_model: int = 96
-    n_heads: int = 4
-    n_encoder_layers: int = 1
-    n_decoder_layers: int = 2
-    dim_feedforward: int = 192
-    transformer_dropout: float = 0.0
-    seg_channels: int = 48
-    seg_dropout: float = 0.2
-    coordconv: bool = True
-    lifter_width: int = 256
-    lifter_layers: int = 3
-    shape_basis: int = 10
-    context_dim: int = 32
-    lifter_input_scale: float = 1.0
-    n_canonical_rotations: int = 4
-    inplane_augment_angle: float = 0.3927
-    detach_lifter_input: bool = False
+    """:class:`pipeline.nets.ModelArgs` less the fields the data fixes (keypoint and class
+    counts, image size, ``with_segmentation``: :func:`pph.build.build_model_args`) and its two
+    C3DPO settings that keep their library defaults."""
+
+    backbone: Literal["compact", "resnet18", "resnet50"]
+    backbone_weights: str | None
+    freeze_backbone: bool
+    d_model: int
+    n_heads: int
+    n_encoder_layers: int
+    n_decoder_layers: int
+    dim_feedforward: int
+    transformer_dropout: float
+    seg_channels: int
+    seg_dropout: float
+    coordconv: bool
+    lifter_width: int
+    lifter_layers: int
+    shape_basis: int
+    context_dim: int
+    lifter_input_scale: float
+    n_canonical_rotations: int
+    inplane_augment_angle: float
+    detach_lifter_input: bool
 
 
 @dataclass(frozen=True)
 class TrainSection:
-    epochs: int = 30  # recursion 0
-    recursion_epochs: int = 3  # recursions r > 0 (from scratch or fine-tuning the previous model)
-    steps_per_epoch: int = 0  # 0: one pass over the samples used
-    batch_size: int = 32
-    unlabeled_fraction: float = 0.5  # share of each batch drawn from the unlabeled pool (r > 0)
-    lr: float = 1e-3  # recursion 0 (and a fresh start)
-    recursion_lr: float = 1e-4  # fine-tuning in recursions r > 0 (the paper leaves it open)
-    weight_decay: float = 1e-4
-    lr_decay_epochs: list[int] = field(default_factory=list)
-    w_2d: float = 1.0
-    w_seg: float = 1.0
-    w_reproj: float = 1.0
-    w_canon: float = 1.0
-    w_unlabeled: float = 1.0
-    seed: int = 0
-    num_threads: int = 2
-    device: Literal["auto", "cpu", "cuda"] = "cpu"
-    amp: bool = False  # mixed precision (CUDA only; ignored on CPU)
-    sync_batchnorm: bool = False  # torchrun on CUDA: BatchNorm statistics over the global batch
-    augment_flip: bool = False
-    full_labels_no_segmentation: bool = True  # the 100 %-label model has no T_S (paper)
-    fresh_start_each_recursion: bool = False
+    epochs: int  # recursion 0
+    recursion_epochs: int  # recursions r > 0 (from scratch or fine-tuning the previous model)
+    steps_per_epoch: int  # 0: one pass over the samples used
+    batch_size: int
+    unlabeled_fraction: float  # share of each batch drawn from the unlabeled pool (r > 0)
+    lr: float  # recursion 0 (and a fresh start)
+    recursion_lr: float  # fine-tuning in recursions r > 0 (the paper leaves it open)
+    weight_decay: float
+    lr_decay_epochs: list[int]
+    w_2d: float  # w_2d .. w_canon: pipeline.train.losses.LossWeights
+    w_seg: float
+    w_reproj: float
+    w_canon: float
+    w_unlabeled: float
+    seed: int
+    num_threads: int
+    device: Literal["auto", "cpu", "cuda"]
+    amp: bool  # mixed precision (CUDA only; ignored on CPU)
+    sync_batchnorm: bool  # torchrun on CUDA: BatchNorm statistics over the global batch
+    full_labels_no_segmentation: bool  # the 100 %-label model has no T_S (paper)
+    fresh_start_each_recursion: bool
 
 
 @dataclass(frozen=True)
 class InferSection:
-    n_dropout: int = 50
-    alpha: float = 0.05
-    batch_size: int = 8
-    seed: int = 0
+    n_dropout: int
+    alpha: float
+    batch_size: int
+    seed: int
 
 
 @dataclass(frozen=True)
 class FilterSection:
-    use_mc: bool = True
-    use_visibility: bool = True
-    use_agreement: bool = True
-    occlusion_threshold: float = 0.5
+    use_mc: bool
+    use_visibility: bool
+    use_agreement: bool
+    occlusion_threshold: float
 
 
 @dataclass(frozen=True)
 class SearchSection:
-    enabled: bool = True
-    n_candidates: int = 32
-    sigma: float = 0.01  # normalised image coordinates
-    n_rounds: int = 1  # 1: the paper's single step; > 1 iterates from the previous targets
-    seed: int = 0
+    enabled: bool
+    n_candidates: int
+    sigma: float  # normalised image coordinates
+    n_rounds: int  # 1: the paper's single step; > 1 iterates from the previous targets
+    seed: int
 
 
 @dataclass(frozen=True)
 class EvaluateSection:
-    batch_size: int = 64
+    batch_size: int
 
 
 @dataclass(frozen=True)
 class ReportSection:
-    gallery_samples: int = 16
+    gallery_samples: int
 
 
 @dataclass(frozen=True)
@@ -169,18 +174,18 @@ class RecursionSection:
 
 @dataclass(frozen=True)
 class Config:
-    data: DataSection = field(default_factory=DataSection)
-    model: ModelSection = field(default_factory=ModelSection)
-    train: TrainSection = field(default_factory=TrainSection)
-    infer: InferSection = field(default_factory=InferSection)
-    filter: FilterSection = field(default_factory=FilterSection)
-    search: SearchSection = field(default_factory=SearchSection)
-    evaluate: EvaluateSection = field(default_factory=EvaluateSection)
-    report: ReportSection = field(default_factory=ReportSection)
-    recursions: dict[str, RecursionSection] = field(default_factory=dict)
+    data: DataSection
+    model: ModelSection
+    train: TrainSection
+    infer: InferSection
+    filter: FilterSection
+    search: SearchSection
+    evaluate: EvaluateSection
+    report: ReportSection
+    recursions: dict[str, RecursionSection]  # {} : recursion 0 only
     # How dvc.yaml starts the stages that can run distributed (train, infer, filter, search):
     # ``python`` (one process) or e.g. ``torchrun --nproc_per_node 8`` (docs/scaling.md).
-    launcher: str = "python"
+    launcher: str
 
     def recursion_names(self) -> list[str]:
         """``r0`` then the configured recursions in chain order (each one's ``prev`` first)."""
@@ -269,7 +274,7 @@ def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
 
 def _build(cls: type, values: dict, prefix: str, source: str) -> Any:
     hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
+    names = [f.name for f in dataclasses.fields(cls)]
     for key in values:
         if key not in names:
             dotted = f"{prefix}.{key}" if prefix else str(key)
@@ -277,13 +282,11 @@ def _build(cls: type, values: dict, prefix: str, source: str) -> Any:
                 f"{source}: unknown key {dotted} (known: {', '.join(sorted(names))})"
             )
     kwargs = {}
-    for f in dataclasses.fields(cls):
-        if f.name in values:
-            dotted = f"{prefix}.{f.name}" if prefix else f.name
-            kwargs[f.name] = _coerce(values[f.name], hints[f.name], dotted, source)
-        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-            dotted = f"{prefix}.{f.name}" if prefix else f.name
-            raise ConfigError(f"{source}: missing key {dotted}")
+    for name in names:
+        dotted = f"{prefix}.{name}" if prefix else name
+        if name not in values:
+            raise ConfigError(f"{source}: missing key {dotted} (there are no built-in defaults)")
+        kwargs[name] = _coerce(values[name], hints[name], dotted, source)
     return cls(**kwargs)
 
 

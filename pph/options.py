@@ -1,4 +1,5 @@
-"""What every stage command shares: the ``--params``/``--set`` options and error handling."""
+"""What the stage commands share: the ``--params``/``--set``/``--recursion`` options, the shard
+options of the sharded stages (infer, filter, search) and error handling."""
 
 from __future__ import annotations
 
@@ -19,6 +20,13 @@ SetOpt = Annotated[
     typer.Option("--set", help="override: section.key=value (repeatable)", show_default=False),
 ]
 RecursionOpt = Annotated[str, typer.Option("--recursion", "-r", help="recursion name, e.g. r1")]
+# The shard options: the parameter names shard_index, shard_count and merge give the option
+# names (--shard-index, --shard-count, --merge/--no-merge); see pipeline.runtime.distributed.
+ShardIndexOpt = Annotated[
+    int | None, typer.Option(help="run shard I of --shard-count N (separate processes)")
+]
+ShardCountOpt = Annotated[int | None, typer.Option(help="number of shards N")]
+MergeOpt = Annotated[bool, typer.Option(help="merge the N staged shards into --out")]
 
 F = TypeVar("F", bound=Callable[..., Any])
 

@@ -1,12 +1,19 @@
 """The benchmark report (pipeline.report.study): gap closure, goals, tables and figures from
-hand-made experiment results, and the direction-accuracy metric against a loop reference."""
+hand-made experiment results, and the direction-accuracy metric against a loop reference; the
+run's report (pipeline.report.summary, .gallery): hand-made metrics, the tiny run's artifacts."""
 
 import json
 
+import cv2
 import numpy as np
 import pytest
 
+from pipeline.data.prepared import load_prepared
+from pipeline.errors import DataError
+from pipeline.hulls import load_hulls
+from pipeline.predict import load_model
 from pipeline.pseudo.quality import direction_accuracy
+from pipeline.report.gallery import pseudo_label_gallery
 from pipeline.report.study import (
     RunSpec,
     gap_closed,
@@ -14,6 +21,13 @@ from pipeline.report.study import (
     plot_unlabeled_curves,
     render_markdown,
     summarise,
+)
+from pipeline.report.summary import (
+    build_report,
+    read_json,
+    read_metrics,
+    read_pseudo_metrics,
+    summary_means,
 )
 
 CATS = ("car", "chair")
@@ -221,3 +235,62 @@ def test_partial_runs_read_only_their_recursions():
     assert recursions_of(specs["bench-f10"]) == RECURSIONS
     assert recursions_of(RunSpec("x", "fraction", "x", 0.1,
                                  targets=("evaluate@r2",))) == ("r2",)
+
+
+def _write_reports(tmp_path, names):
+    for i, name in enumerate(names):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "metrics.json").write_text(json.dumps(_metrics(16.0 - i, 12.0 - i)))
+    return tmp_path
+
+
+def test_run_report_reads_metrics_and_refuses_a_missing_or_broken_one(tmp_path):
+    reports = _write_reports(tmp_path, ["r0", "r1"])
+    results = read_metrics(reports, ["r0", "r1"])
+    assert list(results) == ["baseline", "r0", "r1"] and results["baseline"] is None
+    assert read_pseudo_metrics(reports, ["r1"]) == {"r1": {"filter": None, "search": None}}
+    with pytest.raises(DataError, match=r"r2/metrics\.json: missing \(run evaluate for r2\)"):
+        read_metrics(reports, ["r0", "r2"])
+    (reports / "r1" / "filter.json").write_text("{broken")
+    with pytest.raises(DataError, match=r"filter\.json: not valid JSON"):
+        read_json(reports / "r1" / "filter.json")
+
+
+def test_run_report_without_galleries(tmp_path):
+    reports = _write_reports(tmp_path, ["r0"])
+    results = read_metrics(reports, ["r0"])
+    assert summary_means(results) == {
+        "r0": {split: {m: results["r0"][split][m]["mean"] for m in results["r0"]["test"]
+                       if m != "n_samples"} for split in ("test", "unlabeled")}
+    }
+    hulls = load_hulls("synthetic")
+    # without recursions with pseudo-labels there is no gallery: no samples are read
+    report = build_report(results, {}, None, hulls, tmp_path, "synthetic", 0.1, 4)
+    heading = f"# PPH results (synthetic, 10% labels, hull set {hulls.name})\n"
+    assert report.summary_md.startswith(heading)
+    assert report.test_table in report.summary_md and "| r0 | 16.00 |" in report.test_table
+    assert "## mpjpe per category (test)" in report.summary_md
+    assert "Pseudo-labels of" not in report.summary_md
+    assert report.recursions_csv.splitlines()[1].startswith("0,r0,16,8,12,")
+    assert json.loads(report.summary_json) == summary_means(results)
+    assert list(report.galleries) == ["recursions.png"]
+    assert report.galleries["recursions.png"][:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_gallery_of_the_tiny_run(tiny_pipeline):
+    root = tiny_pipeline.root
+    hulls = load_model(root / "models/r0/model.pt").hulls
+    train = load_prepared(root / "data/prepared/train.parquet", hulls)
+    unlabeled = train.subset(~train.is_labeled)
+    picture = pseudo_label_gallery(hulls, unlabeled, root / "data/r1", 5, scale=2)
+    tile = unlabeled.images.shape[1] * 2  # 5 samples, 2 tiles each: 2 rows of 8
+    assert picture.dtype == np.uint8
+    assert picture.shape == (2 + 2 * (tile + 2), 2 + 8 * (tile + 2), 3)
+    results = {"baseline": None, "r0": _metrics(16.0, 12.0), "r1": _metrics(15.0, 11.0)}
+    report = build_report(results, {"r1": {"filter": None, "search": None}}, unlabeled, hulls,
+                          root / "data", "synthetic", 0.5, 5)
+    assert sorted(report.galleries) == ["r1.png", "recursions.png"]
+    decoded = cv2.imdecode(np.frombuffer(report.galleries["r1.png"], np.uint8), cv2.IMREAD_COLOR)
+    tile = unlabeled.images.shape[1] * 3
+    assert decoded.shape[:2] == (2 + 2 * (tile + 2), 2 + 8 * (tile + 2))
+    assert "![r1 gallery](galleries/r1.png)" in report.summary_md

@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
+import typing
 from pathlib import Path
 
 import pytest
 
-from pph.config import Config, ConfigError, load_config, profile_overrides
+from pipeline.train.engine import TrainArgs
+from pipeline.train.losses import LossWeights
+from pph.build import build_loss_weights, build_model_args, build_train_args
+from pph.config import Config, ConfigError, TrainSection, as_dict, load_config, profile_overrides
+from pph.data import build_hulls
 from pph.tools.profile import command_for, hydra_value
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -71,6 +77,82 @@ def test_unknown_key_in_file_names_file_and_key(tmp_path):
     bad.write_text(PARAMS.read_text().replace("  lr: 0.001", "  lr: 0.001\n  lrr: 0.1"))
     with pytest.raises(ConfigError, match=r"params.yaml: unknown key train.lrr"):
         load_config(bad)
+
+
+def _sections(cls: type = Config) -> list[type]:
+    """``cls`` and every section dataclass nested in it."""
+    found = [cls]
+    for hint in typing.get_type_hints(cls).values():
+        for tp in (hint, *typing.get_args(hint)):
+            if dataclasses.is_dataclass(tp):
+                found += _sections(tp)
+    return found
+
+
+def test_params_yaml_is_the_only_source_of_defaults():
+    sections = _sections(Config)
+    assert len(sections) == 12  # Config, ten sections and RecursionSection
+    for cls in sections:
+        for f in dataclasses.fields(cls):
+            assert f.default is dataclasses.MISSING, f"{cls.__name__}.{f.name}"
+            assert f.default_factory is dataclasses.MISSING, f"{cls.__name__}.{f.name}"
+
+
+@pytest.mark.parametrize(
+    ("line", "dotted"),
+    [("  epochs: 20 ", "train.epochs"), ("    max_tilt: 10.0", "data.synth.max_tilt"),
+     ("launcher: python", "launcher")],
+)
+def test_missing_key_names_file_and_key(tmp_path, line, dotted):
+    text = PARAMS.read_text()
+    kept = [row for row in text.splitlines() if not row.startswith(line)]
+    assert len(kept) == len(text.splitlines()) - 1
+    bad = tmp_path / "params.yaml"
+    bad.write_text("\n".join(kept))
+    with pytest.raises(ConfigError, match=rf"params.yaml: missing key {dotted} "):
+        load_config(bad)
+
+
+def test_model_args_come_from_the_model_section():
+    cfg = load_config(PARAMS)
+    hulls = build_hulls(cfg.data)
+    model_args = as_dict(build_model_args(cfg, hulls))
+    assert as_dict(cfg.model).items() <= model_args.items()
+    # the checkpoints' model_args keep this key order (torch.save of the dict)
+    assert list(model_args) == [
+        "num_keypoints", "num_seg_classes", "image_size", "backbone", "backbone_weights",
+        "freeze_backbone", "d_model", "n_heads", "n_encoder_layers", "n_decoder_layers",
+        "dim_feedforward", "transformer_dropout", "seg_channels", "seg_dropout", "coordconv",
+        "with_segmentation", "lifter_width", "lifter_layers", "shape_basis", "context_dim",
+        "lifter_input_scale", "n_canonical_rotations", "inplane_augment_angle",
+        "detach_lifter_input", "inplane_equivariance", "canonical_rotation_angle",
+    ]
+    assert (model_args["num_keypoints"], model_args["num_seg_classes"]) == (
+        hulls.num_keypoints, hulls.num_classes)
+    assert model_args["image_size"] == cfg.data.image_size and model_args["with_segmentation"]
+    full = load_config(PARAMS, ["data.labeled_fraction=1.0"])
+    assert not build_model_args(full, hulls).with_segmentation
+
+
+def test_train_args_and_loss_weights_come_from_the_train_section():
+    train_keys = {f.name for f in dataclasses.fields(TrainSection)}
+    assert {f.name for f in dataclasses.fields(LossWeights)} <= train_keys
+    assert {f.name for f in dataclasses.fields(TrainArgs)} <= train_keys | {"weights"}
+    cfg = load_config(PARAMS, ["train.w_seg=0.5", "train.lr_decay_epochs=[3]"])
+    assert build_loss_weights(cfg.train) == LossWeights(w_2d=1.0, w_seg=0.5, w_reproj=1.0,
+                                                        w_canon=1.0)
+    # LossWeights' library defaults are params.yaml's values
+    assert build_loss_weights(load_config(PARAMS).train) == LossWeights()
+    first = build_train_args(cfg, "r0")
+    assert (first.epochs, first.lr, first.lr_decay_epochs) == (
+        cfg.train.epochs, cfg.train.lr, (3,))
+    assert first.weights == build_loss_weights(cfg.train)
+    assert first.steps_per_epoch == cfg.train.steps_per_epoch
+    fresh = build_train_args(cfg, "r1")
+    assert (fresh.epochs, fresh.lr) == (cfg.train.recursion_epochs, cfg.train.lr)
+    tuned = build_train_args(
+        load_config(PARAMS, ["train.fresh_start_each_recursion=false"]), "r1")
+    assert tuned.lr == cfg.train.recursion_lr
 
 
 def test_unsafe_yaml_is_refused(tmp_path):

@@ -13,20 +13,34 @@ subprocesses (gloo on 127.0.0.1, a free port per launch):
   (and identical metrics files); the staging directory is gone afterwards.
 * ``filter`` as separate ``--shard-index I --shard-count 2`` processes and ``--merge``: the
   same; a missing or stale shard is refused with one line.
+* :func:`pipeline.runtime.distributed.run_sharded` (in process): which of a stage's part and
+  merge run for each combination of shard options, and the combinations refused.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import re
 import socket
 import subprocess
 import sys
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pytest
 import torch
+
+from pipeline.errors import UserError
+from pipeline.runtime.distributed import (
+    DistEnv,
+    Shard,
+    ShardOptions,
+    resolve_shard,
+    run_sharded,
+    shard_positions,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 PARAMS = ROOT / "params.yaml"
@@ -299,8 +313,6 @@ def test_train_two_ranks_deterministic_and_equal_to_its_emulation(run):
 
 
 def test_shard_positions_rule():
-    from pipeline.runtime.distributed import shard_positions
-
     ids = [f"s{i:02d}" for i in (5, 3, 9, 0, 7, 1, 2)]
     order = sorted(range(len(ids)), key=ids.__getitem__)  # positions in sample_id order
     got = [shard_positions(ids, i, 3).tolist() for i in range(3)]
@@ -318,3 +330,62 @@ def test_train_refuses_a_batch_that_does_not_split(run):
                                                        sets=("train.batch_size=7",))],
                          cwd=run.root, env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 2 and "multiple of WORLD_SIZE=2" in res.stderr, res.stderr
+
+
+@pytest.fixture
+def plain_process(monkeypatch):
+    """No torchrun variables: a plain process."""
+    for name in ("RANK", "WORLD_SIZE", "LOCAL_RANK"):
+        monkeypatch.delenv(name, raising=False)
+
+
+@pytest.mark.parametrize("options, parts, merges", [
+    ((), [Shard(key="k")], []),
+    ((1, 2), [Shard(1, 2, staged=True, key="k")], []),
+    ((0, 1), [Shard(0, 1, staged=True, key="k")], []),
+    ((None, 3, True), [], [Shard(0, 3, merge_only=True, key="k")]),
+])
+def test_run_sharded_runs_part_or_merge(plain_process, options, parts, merges):
+    calls: dict[str, list] = {"part": [], "merge": []}
+    run_sharded(ShardOptions(*options), "k", calls["part"].append, calls["merge"].append)
+    assert calls == {"part": parts, "merge": merges}
+
+
+@pytest.mark.parametrize("options, message", [
+    ((1, None), "--shard-index I and --shard-count N go together"),
+    ((None, 2), "--shard-index I and --shard-count N go together"),
+    ((2, 2), "--shard-index 2 --shard-count 2: expected 0 <= I < N"),
+    ((0, 2, True), "--merge takes --shard-count N only"),
+    ((None, None, True), "--merge needs --shard-count N"),
+    ((None, 0, True), "--merge needs --shard-count N"),
+])
+def test_run_sharded_refuses_bad_shard_options(plain_process, options, message):
+    from pipeline.errors import UserError
+    def never(shard):
+        raise AssertionError("ran despite bad options")
+
+    with pytest.raises(UserError, match=re.escape(message)):
+        run_sharded(ShardOptions(*options), "k", never, never)
+
+
+def test_torchrun_ranks_are_the_shards():
+    env = DistEnv(1, 3, 1)
+    assert resolve_shard(ShardOptions(), env, "k") == Shard(1, 3, staged=True, torchrun=True,
+                                                               key="k")
+    with pytest.raises(UserError, match="cannot be combined with torchrun"):
+        resolve_shard(ShardOptions(None, 3, True), env)
+
+
+def test_shard_selects_its_samples_and_labels_its_lines():
+    class Samples(NamedTuple):
+        sample_ids: list[str]
+
+        def subset(self, index):
+            return Samples([self.sample_ids[i] for i in index])
+
+    data = Samples(["c", "a", "d", "b", "e"])
+    assert Shard(key="k").select(data) is data and Shard().label == ""
+    staged = Shard(1, 2, staged=True)
+    assert staged.select(data).sample_ids == [data.sample_ids[i]
+                                              for i in shard_positions(data.sample_ids, 1, 2)]
+    assert staged.select(data).sample_ids == ["b", "d"] and staged.label == " (shard 1 of 2)"

@@ -1,10 +1,25 @@
-"""Metrics against naive Python loops and hand-made cases (C3DPO's PASCAL3D+ protocol)."""
+"""Metrics against naive Python loops and hand-made cases (C3DPO's PASCAL3D+ protocol), and
+the evaluation around them: the scored 3D estimate, the trivial baseline's evaluation and the
+predictions table."""
 
 import math
 
 import numpy as np
+import pyarrow as pa
 import pytest
 
+from pipeline.data.parquet import write_table
+from pipeline.data.prepared import PreparedData, load_prepared, write_prepared
+from pipeline.data.synthetic import synthetic_records
+from pipeline.errors import DataError
+from pipeline.eval.evaluation import (
+    METRICS,
+    check_metrics,
+    keypoints_px,
+    per_sample_errors,
+    summary_line,
+    trivial_baseline,
+)
 from pipeline.eval.metrics import (
     aggregate_per_category,
     confusion_matrix,
@@ -15,6 +30,14 @@ from pipeline.eval.metrics import (
     mpjpe,
     stress,
 )
+from pipeline.eval.predictions import (
+    PREDICTIONS_SCHEMA,
+    read_predictions,
+    write_predictions,
+)
+from pipeline.eval.run import evaluate_baseline
+from pipeline.hulls import load_hulls
+from pipeline.synth import SynthConfig
 
 
 def random_case(seed=0, b=7, k=9, dim=3):
@@ -172,3 +195,82 @@ def test_confusion_matches_naive_loop():
         if g != 255:
             naive[g, p] += 1
     np.testing.assert_array_equal(confusion_matrix(pred, gt, 5), naive)
+
+
+# ---------------------------------------------------------------------------------------------
+# the evaluation of a set of predictions
+
+HULLS = load_hulls("synthetic", ["car", "chair"])
+SIZE = 32
+
+
+@pytest.fixture(scope="module")
+def splits(tmp_path_factory) -> tuple[PreparedData, PreparedData]:
+    """A few generated train samples (half labeled) and test samples of two categories."""
+    folder = tmp_path_factory.mktemp("prepared")
+    config = SynthConfig(image_size=SIZE)
+    loaded = []
+    for split, n, fraction in (("train", 4, 0.5), ("test", 2, None)):
+        records = synthetic_records(HULLS, split, n, 0, config, fraction, progress=False)
+        write_prepared(folder / f"{split}.parquet", records, HULLS, SIZE, "synthetic")
+        loaded.append(load_prepared(folder / f"{split}.parquet", HULLS))
+    return loaded[0], loaded[1]
+
+
+def test_scored_3d_is_the_2d_estimate_with_the_lifted_depth():
+    rng = np.random.default_rng(2)
+    normalised_2d = rng.random((3, 5, 2)).astype(np.float32)
+    normalised_3d = rng.normal(size=(3, 5, 3)).astype(np.float32)
+    pixels_2d, pixels_3d = keypoints_px(normalised_2d, normalised_3d, SIZE)
+    np.testing.assert_allclose(pixels_2d, normalised_2d * SIZE - 0.5, rtol=1e-6)
+    assert pixels_3d.dtype == np.float64 and pixels_3d.shape == (3, 5, 3)
+    np.testing.assert_allclose(pixels_3d[..., :2], pixels_2d, rtol=1e-6)
+    np.testing.assert_array_equal(pixels_3d[..., 2], normalised_3d[..., 2].astype(float) * SIZE)
+
+
+def test_baseline_evaluation_and_its_predictions_table(splits, tmp_path):
+    train, test = splits
+    evaluation = evaluate_baseline(train, test, HULLS)
+    unlabeled = train.subset(~train.is_labeled)
+    assert len(test) == 4 and len(unlabeled) == 4
+    assert evaluation.metrics["test"]["n_samples"] == 4
+    assert evaluation.metrics["unlabeled"]["n_samples"] == 4
+    assert evaluation.metrics["test"]["miou"]["mean"] is None  # no segmentation
+    table = evaluation.predictions
+    assert table.schema == PREDICTIONS_SCHEMA
+    assert table.column("split").to_pylist() == ["test"] * 4 + ["unlabeled"] * 4
+    assert table.column("sample_id").to_pylist() == test.sample_ids + unlabeled.sample_ids
+    # rows hold the category's local keypoints; errors are the per-sample ones
+    pixels_2d, pixels_3d = trivial_baseline(train, test, HULLS)
+    first = HULLS.keypoint_slice(test.categories[0])
+    np.testing.assert_array_equal(
+        table.column("keypoints_3d")[0].as_py(), pixels_3d[0, first].reshape(-1).astype(np.float32)
+    )
+    errors = per_sample_errors(pixels_2d, pixels_3d, test)
+    for name in ("mpjpe", "stress", "l2_all"):
+        assert table.column(name).to_pylist()[:4] == errors[name].tolist()
+    assert summary_line("baseline", evaluation.metrics["test"]).startswith("baseline test: MPJPE ")
+    write_predictions(tmp_path / "p.parquet", table, "baseline", True)
+    read_back, extra = read_predictions(tmp_path / "p.parquet")
+    assert read_back.equals(table) and extra == {"recursion": "baseline", "baseline": True}
+    write_table(tmp_path / "other.parquet", pa.table({"a": [1]}), "filtered", 1, {})
+    with pytest.raises(DataError, match=r"field pph\.schema: expected 'predictions'"):
+        read_predictions(tmp_path / "other.parquet")
+
+
+def test_an_empty_split_has_no_metrics_and_no_rows(splits):
+    train, test = splits
+    evaluation = evaluate_baseline(train.subset(train.is_labeled), test, HULLS)
+    assert evaluation.metrics["unlabeled"] is None
+    assert evaluation.predictions.num_rows == len(test)
+
+
+def test_check_metrics(splits):
+    train, test = splits
+    result = evaluate_baseline(train, test, HULLS).metrics["test"]
+    check_metrics(result, 4, "here")
+    with pytest.raises(DataError, match="here: evaluated 4 samples, expected 5"):
+        check_metrics(result, 5, "here")
+    partial = {k: v for k, v in result.items() if k != METRICS[-1]}
+    with pytest.raises(DataError, match=f"here: metric {METRICS[-1]} missing"):
+        check_metrics(partial, 4, "here")

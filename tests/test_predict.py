@@ -13,6 +13,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from pipeline.data.prepared import load_prepared
+from pipeline.eval.run import evaluate_model
 from pipeline.ops.coords import points3d_to_pixels, to_pixels
 from pipeline.predict import PredictionResult, load_model, read_image, window_for
 from pipeline.train.engine import predict as engine_predict
@@ -68,6 +69,24 @@ def test_api_matches_evaluation_path(tiny):
         np.testing.assert_allclose(res.keypoints_3d[i], expect3, atol=1e-4)
         lifted = points3d_to_pixels(ref.keypoints_3d, model.image_size)[i, sl]
         np.testing.assert_allclose(res.keypoints_3d_lifted[i], lifted, atol=1e-4)
+
+
+def test_evaluate_scores_what_the_api_returns(tiny):
+    """``pph evaluate``'s call on the same samples (no unlabeled ones): its predictions rows
+    are the API's keypoints, 2D and 3D (identity crop windows)."""
+    _, model, data, _ = tiny
+    res = model.predict(list(data.images), data.categories)
+    no_train = data.subset(np.zeros(0, np.int64))
+    evaluation = evaluate_model(model.net, no_train, data, model.hulls, 8, "cpu", progress=False)
+    assert evaluation.metrics["unlabeled"] is None
+    assert evaluation.metrics["test"]["n_samples"] == len(data)
+    table = evaluation.predictions.to_pydict()
+    assert table["sample_id"] == data.sample_ids and set(table["split"]) == {"test"}
+    for i in range(len(data)):
+        for name in ("keypoints_2d", "keypoints_3d"):
+            np.testing.assert_allclose(
+                table[name][i], getattr(res, name)[i].reshape(-1), rtol=1e-6, atol=1e-5
+            )
 
 
 def test_png_and_jpeg_files(tiny, tmp_path):

@@ -86,3 +86,15 @@ def test_rounds_must_be_positive():
         assert "n_rounds" in str(exc)
     else:
         raise AssertionError("n_rounds=0 accepted")
+
+
+def test_rows_follow_the_arguments_and_do_not_depend_on_the_batch():
+    """The returned rows are the ``targets`` artifact's, in argument order; a sample's targets
+    are the same searched alone or among others (what sharding the search relies on)."""
+    hulls, cat, _, _, _, pred, kp3, labels, ids = _scene(6, seed=2)
+    together = _run(hulls, cat, pred, kp3, labels, ids, 3)
+    assert together.sample_ids == ids and together.categories == [cat] * 6
+    for i in (4, 1):
+        alone = _run(hulls, cat, pred[i:i + 1], kp3[i:i + 1], labels[i:i + 1], ids[i:i + 1], 3)
+        for name in ("targets", "chosen_plane", "chosen_candidate", "iou", "moved"):
+            np.testing.assert_array_equal(getattr(alone, name)[0], getattr(together, name)[i])

@@ -1,5 +1,7 @@
 """The five reported metrics on a set of predictions (C3DPO's protocol, paper's Tables 1/3).
 
+The 3D estimate scored is :func:`keypoints_px`'s: the 2D estimate with the lifted depth.
+
 Keypoints scored: every *defined* keypoint of the sample's category (visible or not) for
 MPJPE, Stress and ``l2_all``; defined and visible ones for ``l2_vis``. Units: source-image
 pixels (network pixels times the sample's ``pixel_scale``). ``miou``: per category, the mean
@@ -12,10 +14,25 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.data.prepared import PreparedData
+from pipeline.errors import DataError
 from pipeline.eval import metrics
 from pipeline.hulls import HullSet
+from pipeline.ops.coords import points3d_to_pixels, to_pixels
 
 METRICS = ("mpjpe", "stress", "l2_all", "l2_vis", "miou")
+
+
+def keypoints_px(
+    keypoints_2d: np.ndarray, keypoints_3d: np.ndarray, size: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The network's normalised ``(N, K, 2)`` 2D and ``(N, K, 3)`` lifted keypoints -> the
+    estimates scored, in network pixels: the 2D estimate, and C3DPO's 3D estimate, the 2D
+    estimate with the lifted depth (float64)."""
+    keypoints_2d_px = to_pixels(keypoints_2d, size)
+    keypoints_3d_px = points3d_to_pixels(
+        np.concatenate([keypoints_2d, keypoints_3d[..., 2:]], axis=-1), size
+    )
+    return keypoints_2d_px, keypoints_3d_px
 
 
 def _clean(d: dict) -> dict:
@@ -80,8 +97,28 @@ def evaluate(
     return out
 
 
+def check_metrics(result: dict, n_expected: int, where: str) -> None:
+    """Every metric of :func:`evaluate`'s ``result`` present with mean and per-category
+    entries, and ``n_expected`` samples; :class:`DataError` starting with ``where`` if not."""
+    if result["n_samples"] != n_expected:
+        raise DataError(f"{where}: evaluated {result['n_samples']} samples, expected {n_expected}")
+    for name in METRICS:
+        if name not in result or "mean" not in result[name] or "per_category" not in result[name]:
+            raise DataError(f"{where}: metric {name} missing")
+
+
+def summary_line(name: str, result: dict) -> str:
+    """One line of ``result``'s test-split means, as ``pph evaluate`` prints it."""
+    miou = result["miou"]["mean"]
+    return (
+        f"{name} test: MPJPE {result['mpjpe']['mean']:.2f}  Stress {result['stress']['mean']:.2f}  "
+        f"L2 all {result['l2_all']['mean']:.2f}  vis {result['l2_vis']['mean']:.2f}  "
+        f"mIoU {miou if miou is not None else float('nan'):.3f}"
+    )
+
+
 def per_sample_errors(
-    keypoints_2d_px, keypoints_3d_px, data: PreparedData
+    keypoints_2d_px: np.ndarray, keypoints_3d_px: np.ndarray, data: PreparedData
 ) -> dict[str, np.ndarray]:
     """``(N,)`` MPJPE, Stress and 2D L2 (all) per sample, source-image pixels."""
     scale = data.pixel_scale.astype(np.float64)[:, None, None]

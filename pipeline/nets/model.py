@@ -41,7 +41,11 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 
 @dataclass(frozen=True)
 class ModelArgs:
-    """Hyper-parameters of :class:`PPHNet` (defaults: the CPU profile; paper values in brackets).
+    """Hyper-parameters of :class:`PPHNet` (paper values in brackets).
+
+    Every field is required except the last two, C3DPO's settings, which no config exposes;
+    ``pph.build.build_model_args`` fills the others from ``params.yaml`` and the hull set. The
+    field order is the key order of the ``model_args`` stored in checkpoints: keep it.
 
     Attributes:
         num_keypoints: K, global keypoint count (sum over categories).
@@ -68,28 +72,28 @@ class ModelArgs:
 
     num_keypoints: int
     num_seg_classes: int
-    image_size: int = 64
-    backbone: str = "compact"
-    backbone_weights: str | None = None
-    freeze_backbone: bool = False
-    d_model: int = 128
-    n_heads: int = 4
-    n_encoder_layers: int = 2
-    n_decoder_layers: int = 2
-    dim_feedforward: int = 256
-    transformer_dropout: float = 0.1
-    seg_channels: int = 64
-    seg_dropout: float = 0.1
-    coordconv: bool = True
-    with_segmentation: bool = True
-    lifter_width: int = 256
-    lifter_layers: int = 3
-    shape_basis: int = 10
-    context_dim: int = 64
-    lifter_input_scale: float = 1.0
-    n_canonical_rotations: int = 4
-    inplane_augment_angle: float = math.pi / 8
-    detach_lifter_input: bool = False
+    image_size: int
+    backbone: str
+    backbone_weights: str | None
+    freeze_backbone: bool
+    d_model: int
+    n_heads: int
+    n_encoder_layers: int
+    n_decoder_layers: int
+    dim_feedforward: int
+    transformer_dropout: float
+    seg_channels: int
+    seg_dropout: float
+    coordconv: bool
+    with_segmentation: bool
+    lifter_width: int
+    lifter_layers: int
+    shape_basis: int
+    context_dim: int
+    lifter_input_scale: float
+    n_canonical_rotations: int
+    inplane_augment_angle: float
+    detach_lifter_input: bool
     inplane_equivariance: bool = True
     canonical_rotation_angle: float = math.pi
 

@@ -25,9 +25,3 @@ def points3d_to_pixels(points: np.ndarray, size: int) -> np.ndarray:
     out[..., :2] -= 0.5
     return out
 
-
-def points3d_to_normalised(points: np.ndarray, size: int) -> np.ndarray:
-    """``(..., 3)`` camera-frame points in pixel units -> normalised units."""
-    out = np.asarray(points, dtype=np.float64).copy()
-    out[..., :2] += 0.5
-    return out / size

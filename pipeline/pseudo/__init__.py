@@ -15,6 +15,10 @@ Modules, in pipeline order:
 * :mod:`~pipeline.pseudo.visibility`: depth-direction choice and plane occlusion.
 * :mod:`~pipeline.pseudo.agreement`: the segmentation pseudo-labels.
 * :mod:`~pipeline.pseudo.search`: 2D pseudo-targets by exploration-exploitation (eqs. 6-8).
+
+Over a whole unlabeled set, for the stages: :mod:`~pipeline.pseudo.inference` (MC-dropout rows,
+``infer``), :mod:`~pipeline.pseudo.labelling` (``filter`` and ``search``),
+:mod:`~pipeline.pseudo.quality` (their metrics) and :mod:`~pipeline.pseudo.io` (the artifacts).
 """
 
 # The names below load their module on first use (PEP 562), not on ``import pipeline.pseudo``:

@@ -18,6 +18,13 @@ direction (int8: +1 predicted depth, -1 reversed), plane_visible (s_z bools), ag
 chosen_plane (k_z int16, local plane index or -1), chosen_candidate (k_z int16; 0 = the
 reference map, -1 none), iou (k_z float32, NaN none), moved (k_z bools).
 
+Typed access, one pair per artifact: :func:`write_mc` / :func:`read_mc` (:class:`MCRows`),
+:func:`write_filtered` / :func:`read_filtered` (:class:`FilteredRows`), :func:`write_targets` /
+:func:`read_targets` (:class:`TargetRows`). A writer takes rows in any order and writes the
+artifact (or, given a staged :class:`~pipeline.runtime.distributed.Shard`, its part); a reader
+returns the rows of a :class:`~pipeline.data.prepared.PreparedData`'s samples, in its order,
+and writing what it read gives the same bytes.
+
 Shards (see :mod:`pipeline.runtime.distributed`). A sharded stage never writes into the artifact
 directory ``<dir>/<name>``: shard ``I`` of ``N`` writes ``part-0000I.parquet`` (atomically) into the
 staging directory ``<dir>/.<name>.tmp-shards/`` (ignored by DVC through the ``.*.tmp-*`` pattern of
@@ -32,18 +39,21 @@ from __future__ import annotations
 
 import shutil
 from pathlib import Path
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
 from pipeline.data.parquet import read_table, write_table
-from pipeline.data.png import decode_png
+from pipeline.data.png import decode_png, encode_png
 from pipeline.data.prepared import PreparedData
 from pipeline.errors import DataError
 from pipeline.hulls import HullSet
 from pipeline.runtime.atomic import atomic_dir
+
+if TYPE_CHECKING:
+    from pipeline.runtime.distributed import Shard
 
 MC_SCHEMA = pa.schema(
     [
@@ -83,6 +93,43 @@ SCHEMAS = {"mc": MC_SCHEMA, "filtered": FILTERED_SCHEMA, "targets": TARGETS_SCHE
 VERSION = 2  # v2: filtered gained search_label_png
 
 
+class MCRows(NamedTuple):
+    """Rows of the ``mc`` artifact, decoded (keypoints category-local, in pixels)."""
+
+    sample_ids: list[str]
+    categories: list[str]
+    keypoints_2d: list[np.ndarray]  # N arrays (k_z, 2) float32 pixels
+    keypoints_3d: list[np.ndarray]  # N arrays (k_z, 3) float32: x-y pixels, z depth
+    labels: np.ndarray  # (N, H, W) uint8: M, most probable class by mean softmax
+    certain: np.ndarray  # (N, H, W) bool: Welch p < alpha
+    p_value: np.ndarray  # (N, H, W) float32 (stored as float16)
+    mean_prob: np.ndarray  # (N, H, W) float32: mean softmax of M (stored as round(x255))
+
+
+class FilteredRows(NamedTuple):
+    """Rows of the ``filtered`` artifact, decoded."""
+
+    sample_ids: list[str]
+    categories: list[str]
+    pseudo_labels: np.ndarray  # (N, H, W) uint8, 255 uncertain: L_E, trains T_S
+    search_labels: np.ndarray  # (N, H, W) uint8: L_E before plane agreement, for the search
+    direction: np.ndarray  # (N,) int8: +1 predicted depth, -1 reversed
+    plane_visible: list[np.ndarray]  # N arrays (s_z,) bool
+    agreement: np.ndarray  # (N, 2) float32: plane agreement, predicted and reversed depth
+
+
+class TargetRows(NamedTuple):
+    """Rows of the ``targets`` artifact, decoded (keypoints category-local, in pixels)."""
+
+    sample_ids: list[str]
+    categories: list[str]
+    targets: list[np.ndarray]  # N arrays (k_z, 2) float32 pixels
+    chosen_plane: list[np.ndarray]  # N arrays (k_z,) int16: local plane index, -1 none
+    chosen_candidate: list[np.ndarray]  # N arrays (k_z,) int16: 0 reference map, -1 none
+    iou: list[np.ndarray]  # N arrays (k_z,) float32, NaN none
+    moved: list[np.ndarray]  # N arrays (k_z,) bool
+
+
 def part_name(shard: int) -> str:
     return f"part-{shard:05d}.parquet"
 
@@ -108,24 +155,12 @@ def read_artifact(directory: Path, kind: str) -> tuple[pa.Table, dict]:
     if not parts:
         raise DataError(f"{directory}: no part-*.parquet files")
     tables, extra = [], {}
-    for p in parts:
-        t, extra = read_table(p, kind, VERSION, SCHEMAS[kind])
-        tables.append(t.select(SCHEMAS[kind].names))
+    for path in parts:
+        table, extra = read_table(path, kind, VERSION, SCHEMAS[kind])
+        tables.append(table.select(SCHEMAS[kind].names))
     table = pa.concat_tables(tables)
-    idx = pc.sort_indices(table, [("sample_id", "ascending")])
-    return table.take(idx), extra
-
-
-def merge_parts(directory: Path, kind: str) -> None:
-    """Merge every part into ``part-00000.parquet`` (byte-identical to a single-process run)."""
-    table, extra = read_artifact(directory, kind)
-    parts = sorted(Path(directory).glob("part-*.parquet"))
-    cols = {name: table.column(name).to_pylist() for name in table.schema.names}
-    tmp_dir = Path(directory)
-    write_part(tmp_dir, kind, cols, extra, shard=0)
-    for p in parts:
-        if p.name != part_name(0):
-            p.unlink()
+    order = pc.sort_indices(table, [("sample_id", "ascending")])
+    return table.take(order), extra
 
 
 def staging_dir(out: Path) -> Path:
@@ -208,26 +243,30 @@ def local_to_global(
     fill: float = np.nan,
     dtype=np.float32,
 ) -> np.ndarray:
-    """Per-sample flattened local arrays -> ``(N, K, dim)`` global (``fill`` elsewhere)."""
+    """Per-sample local arrays (flattened or ``(k_z, dim)``) -> ``(N, K, dim)`` global
+    (``fill`` outside each sample's category)."""
     out = np.full((len(data), hulls.num_keypoints, dim), fill, dtype=dtype)
-    for i, (cat, v) in enumerate(zip(data.categories, values, strict=True)):
-        sl = hulls.keypoint_slice(cat)
-        arr = np.asarray(v, dtype=dtype).reshape(-1, dim)
-        if arr.shape[0] != sl.stop - sl.start:
+    for i, (category, value) in enumerate(zip(data.categories, values, strict=True)):
+        own = hulls.keypoint_slice(category)
+        local = np.asarray(value, dtype=dtype).reshape(-1, dim)
+        if local.shape[0] != own.stop - own.start:
             raise DataError(
-                f"sample {data.sample_ids[i]}: expected {sl.stop - sl.start} keypoints of {cat}"
+                f"sample {data.sample_ids[i]}: expected {own.stop - own.start} keypoints of "
+                f"{category}"
             )
-        out[i, sl] = arr
+        out[i, own] = local
     return out
 
 
 def decode_maps(values: list, data: PreparedData, column: str, directory: Path) -> np.ndarray:
+    """The PNG maps ``values`` of ``data``'s samples -> ``(N, H, W)`` uint8 (DataError naming
+    the row and ``column`` for a map that does not decode to the image size)."""
     size = data.images.shape[1]
     return (
         np.stack(
             [
-                decode_png(v, 1, (size, size), f"{directory}: row {sid}: {column}")
-                for v, sid in zip(values, data.sample_ids, strict=True)
+                decode_png(png, 1, (size, size), f"{directory}: row {sample_id}: {column}")
+                for png, sample_id in zip(values, data.sample_ids, strict=True)
             ]
         )
         if values
@@ -235,60 +274,158 @@ def decode_maps(values: list, data: PreparedData, column: str, directory: Path) 
     )
 
 
+def _write(out: Path, kind: str, columns: dict[str, list], extra: dict,
+           shard: Shard | None) -> Path:
+    """Artifact ``out`` (``shard`` None or a single process), else ``shard``'s staged part."""
+    if shard is None or shard.single:
+        with atomic_dir(out) as tmp:
+            write_part(tmp, kind, columns, extra)
+        return Path(out)
+    return write_shard(out, kind, columns, extra, shard.index, shard.count, shard.key)
+
+
+def _aligned_columns(directory: Path, kind: str, data: PreparedData) -> dict[str, list]:
+    """The columns (but sample_id, category) of artifact ``kind``, rows of ``data``'s samples."""
+    table, _ = read_artifact(directory, kind)
+    index = align(table, data, directory).tolist()
+    columns = {}
+    for name in SCHEMAS[kind].names[2:]:
+        values = table.column(name).to_pylist()
+        columns[name] = [values[i] for i in index]
+    return columns
+
+
+def _per_keypoint(values: list, dim: int, dtype: type, column: str, data: PreparedData,
+                  hulls: HullSet, directory: Path) -> list[np.ndarray]:
+    """Per sample a ``(k_z, dim)`` array (``(k_z,)`` for ``dim`` 0) of the flattened ``values``;
+    DataError naming the row when a sample has not its category's ``k_z`` keypoints."""
+    out = []
+    for value, sample_id, category in zip(values, data.sample_ids, data.categories, strict=True):
+        k = hulls[category].num_keypoints
+        if len(value) != k * max(dim, 1):
+            raise DataError(
+                f"{directory}: row {sample_id}: field {column}: expected {k} keypoints of "
+                f"{category}, got {len(value) / max(dim, 1):g}"
+            )
+        array = np.asarray(value, dtype)
+        out.append(array.reshape(k, dim) if dim else array)
+    return out
+
+
+def write_mc(out: Path, rows: MCRows, extra: dict, shard: Shard | None = None) -> Path:
+    """Write ``rows`` as the ``mc`` artifact ``out`` (or ``shard``'s staged part)."""
+    columns = {
+        "sample_id": rows.sample_ids,
+        "category": rows.categories,
+        "keypoints_2d": [k.reshape(-1).astype(np.float32) for k in rows.keypoints_2d],
+        "keypoints_3d": [k.reshape(-1).astype(np.float32) for k in rows.keypoints_3d],
+        "labels_png": [encode_png(m) for m in rows.labels],
+        "certain_png": [encode_png(c.astype(np.uint8)) for c in rows.certain],
+        "p_value_f16": [p.astype("<f2").tobytes() for p in rows.p_value],
+        "mean_prob_png": [encode_png(np.round(m * 255).astype(np.uint8)) for m in rows.mean_prob],
+    }
+    return _write(out, "mc", columns, extra, shard)
+
+
+def read_mc(directory: Path, data: PreparedData, hulls: HullSet) -> MCRows:
+    """The ``mc`` artifact in ``directory``, rows of ``data``'s samples in its order."""
+    columns = _aligned_columns(directory, "mc", data)
+    size = data.images.shape[1]
+    p_value = []
+    for value, sample_id in zip(columns["p_value_f16"], data.sample_ids, strict=True):
+        if len(value) != 2 * size * size:
+            raise DataError(f"{directory}: row {sample_id}: field p_value_f16: expected "
+                            f"{size * size} float16 values, got {len(value) / 2:g}")
+        p_value.append(np.frombuffer(value, "<f2").reshape(size, size))
+    mean_prob = decode_maps(columns["mean_prob_png"], data, "mean_prob_png", directory)
+    return MCRows(
+        list(data.sample_ids),
+        list(data.categories),
+        _per_keypoint(columns["keypoints_2d"], 2, np.float32, "keypoints_2d", data, hulls,
+                      directory),
+        _per_keypoint(columns["keypoints_3d"], 3, np.float32, "keypoints_3d", data, hulls,
+                      directory),
+        decode_maps(columns["labels_png"], data, "labels_png", directory),
+        decode_maps(columns["certain_png"], data, "certain_png", directory).astype(bool),
+        np.asarray(p_value, np.float32).reshape(len(data), size, size),
+        mean_prob.astype(np.float32) / np.float32(255),
+    )
+
+
+def write_filtered(out: Path, rows: FilteredRows, extra: dict,
+                   shard: Shard | None = None) -> Path:
+    """Write ``rows`` as the ``filtered`` artifact ``out`` (or ``shard``'s staged part)."""
+    columns = {
+        "sample_id": rows.sample_ids,
+        "category": rows.categories,
+        "pseudo_label_png": [encode_png(m) for m in rows.pseudo_labels],
+        "search_label_png": [encode_png(m) for m in rows.search_labels],
+        "direction": rows.direction.tolist(),
+        "plane_visible": [v.tolist() for v in rows.plane_visible],
+        "agreement": [a.tolist() for a in rows.agreement],
+    }
+    return _write(out, "filtered", columns, extra, shard)
+
+
+def read_filtered(directory: Path, data: PreparedData) -> FilteredRows:
+    """The ``filtered`` artifact in ``directory``, rows of ``data``'s samples in its order."""
+    columns = _aligned_columns(directory, "filtered", data)
+    for value, sample_id in zip(columns["agreement"], data.sample_ids, strict=True):
+        if len(value) != 2:
+            raise DataError(f"{directory}: row {sample_id}: field agreement: expected 2 "
+                            f"values, got {len(value)}")
+    return FilteredRows(
+        list(data.sample_ids),
+        list(data.categories),
+        decode_maps(columns["pseudo_label_png"], data, "pseudo_label_png", directory),
+        decode_maps(columns["search_label_png"], data, "search_label_png", directory),
+        np.asarray(columns["direction"], np.int8),
+        [np.asarray(v, bool) for v in columns["plane_visible"]],
+        np.asarray(columns["agreement"], np.float32).reshape(len(data), 2),
+    )
+
+
+def write_targets(out: Path, rows: TargetRows, extra: dict, shard: Shard | None = None) -> Path:
+    """Write ``rows`` as the ``targets`` artifact ``out`` (or ``shard``'s staged part)."""
+    columns = {
+        "sample_id": rows.sample_ids,
+        "category": rows.categories,
+        "targets_2d": [t.reshape(-1).astype(np.float32) for t in rows.targets],
+        "chosen_plane": [c.astype(np.int16).tolist() for c in rows.chosen_plane],
+        "chosen_candidate": [c.astype(np.int16).tolist() for c in rows.chosen_candidate],
+        "iou": [c.astype(np.float32) for c in rows.iou],
+        "moved": [m.tolist() for m in rows.moved],
+    }
+    return _write(out, "targets", columns, extra, shard)
+
+
+def read_targets(directory: Path, data: PreparedData, hulls: HullSet) -> TargetRows:
+    """The ``targets`` artifact in ``directory``, rows of ``data``'s samples in its order."""
+    columns = _aligned_columns(directory, "targets", data)
+
+    def per_keypoint(column: str, dim: int, dtype: type) -> list[np.ndarray]:
+        return _per_keypoint(columns[column], dim, dtype, column, data, hulls, directory)
+
+    return TargetRows(
+        list(data.sample_ids),
+        list(data.categories),
+        per_keypoint("targets_2d", 2, np.float32),
+        per_keypoint("chosen_plane", 0, np.int16),
+        per_keypoint("chosen_candidate", 0, np.int16),
+        per_keypoint("iou", 0, np.float32),
+        per_keypoint("moved", 0, bool),
+    )
+
+
 def read_pseudo_for_training(
     labels_dir: Path, targets_dir: Path, unlabeled: PreparedData, hulls: HullSet
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Global pseudo-targets ``(N_U, K, 2)`` pixels and pseudo-labels ``(N_U, H, W)``."""
-    lt, _ = read_artifact(labels_dir, "filtered")
-    tt, _ = read_artifact(targets_dir, "targets")
-    li, ti = align(lt, unlabeled, labels_dir), align(tt, unlabeled, targets_dir)
-    labels = decode_maps(
-        [lt.column("pseudo_label_png")[int(i)].as_py() for i in li],
-        unlabeled,
-        "pseudo_label_png",
-        labels_dir,
-    )
-    targets = local_to_global(
-        [tt.column("targets_2d")[int(i)].as_py() for i in ti], unlabeled, hulls, 2
-    )
-    finite = np.isfinite(
-        targets[
-            hulls.keypoint_category()[None, :].repeat(len(unlabeled), 0)
-            == unlabeled.category_index[:, None]
-        ]
-    )
-    if not finite.all():
+    """Global pseudo-targets ``(N_U, K, 2)`` pixels (NaN outside each sample's category) and
+    pseudo-labels ``(N_U, H, W)`` of the ``unlabeled`` samples, in its order."""
+    labels = read_filtered(labels_dir, unlabeled).pseudo_labels
+    targets = local_to_global(read_targets(targets_dir, unlabeled, hulls).targets, unlabeled,
+                              hulls, 2)
+    in_category = hulls.keypoint_category()[None, :] == unlabeled.category_index[:, None]
+    if not np.isfinite(targets[in_category]).all():
         raise DataError(f"{targets_dir}: field targets_2d: non-finite pseudo-targets")
     return targets, labels
-
-
-class MCRows(NamedTuple):
-    keypoints_2d: list[np.ndarray]  # (k_z, 2) pixels per sample
-    keypoints_3d: list[np.ndarray]  # (k_z, 3)
-    labels: np.ndarray  # (N, H, W) uint8
-    certain: np.ndarray  # (N, H, W) bool
-
-
-def read_mc(directory: Path, unl: PreparedData, hulls: HullSet) -> MCRows:
-    """The ``mc`` artifact in ``directory``, rows aligned with ``unl``'s samples."""
-    table, _ = read_artifact(directory, "mc")
-    idx = align(table, unl, directory)
-    col = {
-        n: table.column(n) for n in ("keypoints_2d", "keypoints_3d", "labels_png", "certain_png")
-    }
-
-    def get(name: str) -> list:
-        return [col[name][int(i)].as_py() for i in idx]
-
-    kp2 = [np.asarray(v, np.float32).reshape(-1, 2) for v in get("keypoints_2d")]
-    kp3 = [np.asarray(v, np.float32).reshape(-1, 3) for v in get("keypoints_3d")]
-    for i, cat in enumerate(unl.categories):
-        k = hulls[cat].num_keypoints
-        if kp2[i].shape != (k, 2) or kp3[i].shape != (k, 3):
-            raise DataError(
-                f"{directory}: row {unl.sample_ids[i]}: keypoints do not match {k} "
-                f"keypoints of {cat}"
-            )
-    labels = decode_maps(get("labels_png"), unl, "labels_png", directory)
-    certain = decode_maps(get("certain_png"), unl, "certain_png", directory).astype(bool)
-    return MCRows(kp2, kp3, labels, certain)

@@ -3,7 +3,9 @@
 Glue between the per-category kernels of :mod:`pipeline.pseudo` and dataset-wide arrays:
 samples are grouped by category (each category has its own planes and class offset), each
 group runs through the batched kernels, and results are scattered back in sample order.
-Keypoints here are **category-local, in pixels**, as stored in the pseudo-label artifacts.
+Keypoints here are **category-local, in pixels**, as stored in the pseudo-label artifacts, and
+the results are those artifacts' rows (:class:`~pipeline.pseudo.io.FilteredRows`,
+:class:`~pipeline.pseudo.io.TargetRows`).
 
 Randomness is per sample: the search noise of sample ``s`` is drawn from
 ``category_rng(seed, "search", s)`` (its ``sample_id``) and handed to the batched kernel as
@@ -22,8 +24,6 @@ disagrees with the current keypoints.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 
 from pipeline import UNCERTAIN
@@ -31,25 +31,10 @@ from pipeline.data.split import category_rng
 from pipeline.errors import DataError
 from pipeline.hulls import HullSet
 from pipeline.pseudo.agreement import make_pseudo_labels
+from pipeline.pseudo.io import FilteredRows, TargetRows
 from pipeline.pseudo.mc import MCResult
 from pipeline.pseudo.search import draw_noise, search_pseudo_targets
 from pipeline.pseudo.visibility import estimate_visibility
-
-
-class FilterOutput(NamedTuple):
-    pseudo_labels: np.ndarray  # (N, H, W) uint8, 255 uncertain: L_E, trains T_S
-    search_labels: np.ndarray  # (N, H, W) uint8: L_E before plane agreement, for the search
-    direction: np.ndarray  # (N,) int8
-    plane_visible: list[np.ndarray]  # N arrays (s_z,) bool
-    agreement: np.ndarray  # (N, 2) float32
-
-
-class SearchOutput(NamedTuple):
-    targets: list[np.ndarray]  # N arrays (k_z, 2) float32 pixels
-    chosen_plane: list[np.ndarray]  # N arrays (k_z,) int16
-    chosen_candidate: list[np.ndarray]
-    iou: list[np.ndarray]
-    moved: list[np.ndarray]
 
 
 def _check_finite(name: str, arrays: list[np.ndarray], sample_ids: list[str], where: str) -> None:
@@ -71,10 +56,11 @@ def filter_pseudo_labels(
     use_agreement: bool = True,
     occlusion_threshold: float = 0.5,
     where: str = "mc",
-) -> FilterOutput:
+) -> FilteredRows:
     """Segmentation pseudo-labels L_E: MC certainty, visibility with depth reversal, plane
     agreement (paper sec. 4.1). Per sample ``keypoints_2d[i]`` ``(k_z, 2)`` and
-    ``keypoints_3d[i]`` ``(k_z, 3)`` pixels; ``labels``/``certain`` ``(N, H, W)``."""
+    ``keypoints_3d[i]`` ``(k_z, 3)`` pixels; ``labels``/``certain`` ``(N, H, W)``. Returns the
+    rows of the ``filtered`` artifact, in the order of the arguments."""
     _check_finite("keypoints_2d", keypoints_2d, sample_ids, where)
     _check_finite("keypoints_3d", keypoints_3d, sample_ids, where)
     n, h, w = labels.shape
@@ -103,21 +89,22 @@ def filter_pseudo_labels(
             np.zeros((len(rows), h, w), np.float32),
         )
         args = (mc, kp2, vis.depths, vis.plane_visible, planes, offset, h, w)
-        pl = make_pseudo_labels(*args, use_mc=use_mc, use_visibility=use_visibility,
-                                use_agreement=use_agreement)
+        filtered = make_pseudo_labels(*args, use_mc=use_mc, use_visibility=use_visibility,
+                                      use_agreement=use_agreement)
         # The search compares planes rendered from noisy 2D keypoints with the labels; after
         # plane agreement every certain pixel agrees with the reference map by construction,
         # so the reference would always win. The search therefore sees the labels before that
-        # step (MC certainty and visibility only); see pipeline/pseudolabel docstring.
-        sl = make_pseudo_labels(*args, use_mc=use_mc, use_visibility=use_visibility,
-                                use_agreement=False)
-        out_labels[rows] = pl.labels
-        search_labels[rows] = sl.labels
+        # step (MC certainty and visibility only); see this module's docstring.
+        for_search = make_pseudo_labels(*args, use_mc=use_mc, use_visibility=use_visibility,
+                                        use_agreement=False)
+        out_labels[rows] = filtered.labels
+        search_labels[rows] = for_search.labels
         direction[rows] = vis.direction
         agreement[rows] = vis.agreement.astype(np.float32)
         for j, i in enumerate(rows):
             visible[i] = vis.plane_visible[j]
-    return FilterOutput(out_labels, search_labels, direction, visible, agreement)
+    return FilteredRows(list(sample_ids), list(categories), out_labels, search_labels,
+                        direction, visible, agreement)
 
 
 def search_targets(
@@ -134,7 +121,7 @@ def search_targets(
     enabled: bool = True,
     where: str = "mc",
     n_rounds: int = 1,
-) -> SearchOutput:
+) -> TargetRows:
     """2D pseudo-targets by the exploration-exploitation search (paper sec. 4.2, eqs. 6-8);
     ``sigma`` in normalised coordinates. ``enabled=False`` gives plain self-training (the
     target is the prediction itself).
@@ -144,13 +131,15 @@ def search_targets(
     runs the search online at every training step, so its targets move a little at each of
     many steps; an offline, cacheable search stage gets that accumulation by iterating
     (measured in reports/benchmark.md). The returned plane, candidate and IoU are the last
-    round's; ``moved`` compares the final target with the prediction."""
+    round's; ``moved`` compares the final target with the prediction. Returns the rows of the
+    ``targets`` artifact, in the order of the arguments."""
     if int(n_rounds) < 1:
         raise ValueError(f"search_targets: n_rounds must be >= 1, got {n_rounds}")
     _check_finite("keypoints_2d", keypoints_2d, sample_ids, where)
     _check_finite("keypoints_3d", keypoints_3d, sample_ids, where)
     n, _h, w = pseudo_labels.shape
-    res: dict[str, list] = {k: [None] * n for k in SearchOutput._fields}
+    fields = TargetRows._fields[2:]  # after sample_ids, categories
+    columns: dict[str, list] = {name: [None] * n for name in fields}
     cats = np.asarray(categories)
     for cat in hulls.category_names:
         rows = np.flatnonzero(cats == cat)
@@ -169,7 +158,7 @@ def search_targets(
                     noise[t, j] = draw_noise(rng, 1, n_candidates, k, sigma * w)[0]
             current = kp2
             for t in range(n_rounds):
-                r = search_pseudo_targets(
+                searched = search_pseudo_targets(
                     current,
                     depths,
                     pseudo_labels[rows],
@@ -179,9 +168,10 @@ def search_targets(
                     sigma_px=sigma * w,
                     noise=noise[t],
                 )
-                current = r.targets.astype(np.float64)
-            moved = (r.targets != kp2.astype(np.float32)).any(-1)
-            parts = (r.targets, r.chosen_plane, r.chosen_candidate, r.iou, moved)
+                current = searched.targets.astype(np.float64)
+            moved = (searched.targets != kp2.astype(np.float32)).any(-1)
+            parts = (searched.targets, searched.chosen_plane, searched.chosen_candidate,
+                     searched.iou, moved)
         else:
             k = kp2.shape[1]
             parts = (
@@ -191,7 +181,7 @@ def search_targets(
                 np.full((len(rows), k), np.nan, np.float32),
                 np.zeros((len(rows), k), bool),
             )
-        for name, arr in zip(SearchOutput._fields, parts, strict=True):
+        for name, values in zip(fields, parts, strict=True):
             for j, i in enumerate(rows):
-                res[name][i] = arr[j]
-    return SearchOutput(**res)
+                columns[name][i] = values[j]
+    return TargetRows(list(sample_ids), list(categories), **columns)

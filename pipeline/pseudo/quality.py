@@ -1,22 +1,35 @@
 """Quality of a recursion's pseudo-labels where ground truth exists (synthetic data, or any
 unlabeled set whose labels were held back): certain-pixel share and accuracy, target error
-before and after the search. Per category, then the unweighted mean over categories."""
+before and after the search. Per category, then the unweighted mean over categories.
+
+:func:`filter_metrics` and :func:`search_metrics` are the stages' ``reports/<rK>/filter.json``
+and ``search.json`` (written by :func:`write_metrics`), from the artifacts' rows.
+"""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 
+from pipeline import UNCERTAIN
+from pipeline.data.prepared import PreparedData
 from pipeline.eval.metrics import aggregate_per_category
+from pipeline.hulls import HullSet
+from pipeline.pseudo.io import FilteredRows, MCRows, TargetRows
+from pipeline.runtime.atomic import write_text
 
-UNCERTAIN = 255
+
+def _rounded(value: float | None) -> float | None:
+    return None if value is None or np.isnan(value) else round(float(value), 6)
 
 
 def _agg(values: np.ndarray, categories: list[str]) -> dict:
-    d = aggregate_per_category(values, categories)
-    fix = lambda v: None if v is None or np.isnan(v) else round(float(v), 6)  # noqa: E731
+    aggregated = aggregate_per_category(values, categories)
     return {
-        "mean": fix(d["mean"]),
-        "per_category": {k: fix(v) for k, v in d["per_category"].items()},
+        "mean": _rounded(aggregated["mean"]),
+        "per_category": {name: _rounded(v) for name, v in aggregated["per_category"].items()},
     }
 
 
@@ -81,3 +94,28 @@ def target_quality(
         out["error_before_px"] = _agg(before, categories)
         out["error_after_px"] = _agg(after, categories)
     return out
+
+
+def filter_metrics(filtered: FilteredRows, mc: MCRows, data: PreparedData, hulls: HullSet) -> dict:
+    """``filter.json``: pseudo-label quality (:func:`label_quality`), MC certain share,
+    reversed share and :func:`direction_accuracy`, from the ``filtered`` and ``mc`` rows of
+    every sample of ``data`` (in its order)."""
+    quality = label_quality(filtered.pseudo_labels, data.segmentation, data.categories)
+    quality["mc_certain_fraction"] = round(float(mc.certain.mean()), 6)
+    quality["reversed_fraction"] = round(float((filtered.direction < 0).mean()), 6)
+    gt_3d = [data.keypoints_3d[i, hulls.keypoint_slice(c)] for i, c in enumerate(data.categories)]
+    quality["direction_accuracy"] = direction_accuracy(filtered.direction, mc.keypoints_3d, gt_3d,
+                                                       data.categories)
+    return quality
+
+
+def search_metrics(targets: TargetRows, mc: MCRows, data: PreparedData, hulls: HullSet) -> dict:
+    """``search.json``: :func:`target_quality` of the ``targets`` rows against the predictions
+    (``mc`` rows) and the ground truth of every sample of ``data`` (in its order)."""
+    gt = [data.keypoints_2d[i, hulls.keypoint_slice(c)] for i, c in enumerate(data.categories)]
+    return target_quality(mc.keypoints_2d, targets.targets, targets.moved, gt, data.categories)
+
+
+def write_metrics(path: Path, metrics: dict) -> None:
+    """Write ``metrics`` as indented JSON with sorted keys (atomically)."""
+    write_text(path, json.dumps(metrics, indent=2, sort_keys=True) + "\n")

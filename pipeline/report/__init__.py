@@ -1,1 +1,2 @@
-"""Reports: tables, figures, the Table 1 study and the reproduction check."""
+"""Reports: the run's summary, tables, figures and galleries, the Table 1 study and the
+reproduction check."""

@@ -74,6 +74,18 @@ def draw_keypoints(
     return big
 
 
+def draw_crosses(
+    big: np.ndarray, keypoints: np.ndarray, scale: int, colour: tuple[int, int, int]
+) -> np.ndarray:
+    """Draw keypoints ``(K, 2)`` (pixels of the image before :func:`draw_keypoints` upscaled
+    it by ``scale``) as crosses on the upscaled ``big``; non-finite ones are skipped."""
+    big = np.ascontiguousarray(big)
+    for x, y in (keypoints + 0.5) * scale - 0.5:
+        if np.isfinite(x) and np.isfinite(y):
+            cv2.drawMarker(big, (round(x), round(y)), colour, cv2.MARKER_CROSS, 6, 1)
+    return big
+
+
 def grid(tiles: list[np.ndarray], columns: int, pad: int = 2) -> np.ndarray:
     """Tile equally-sized RGB images into one picture."""
     if not tiles:
@@ -100,10 +112,15 @@ def put_label(tile: np.ndarray, text: str) -> np.ndarray:
     return tile
 
 
+def encode_png(rgb: np.ndarray) -> bytes:
+    """An RGB image as PNG file contents."""
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
+    if not ok:  # pragma: no cover
+        raise ValueError("encode_png: encoding failed")
+    return buf.tobytes()
+
+
 def save_png(path: str | Path, rgb: np.ndarray) -> None:
     """Atomically write an RGB image as PNG."""
     with atomic_path(path) as tmp:
-        ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
-        if not ok:  # pragma: no cover
-            raise ValueError("save_png: encoding failed")
-        tmp.write_bytes(buf.tobytes())
+        tmp.write_bytes(encode_png(rgb))

@@ -1,6 +1,7 @@
-"""Reports a person reads: the summary table in the paper's form, metrics against recursion,
-pseudo-label galleries. Inputs are the per-recursion metrics dictionaries written by the
-``evaluate``/``filter``/``search`` stages; nothing here trains or predicts."""
+"""The run report's tables and plot: the summary table in the paper's form, per-category
+tables, pseudo-label quality, and metrics against recursion (CSV rows and a PNG). Inputs are
+the per-recursion metrics dictionaries written by the ``evaluate``/``filter``/``search``
+stages; nothing here trains or predicts."""
 
 from __future__ import annotations
 

@@ -38,16 +38,17 @@ run. Random draws are keyed by the sample (search noise from ``(seed, sample_id)
 global batch number (MC-dropout masks from ``(seed, batch)``), never by the shard, so a
 sample's result is the same whichever shard processes it, and the merged artifact is
 byte-identical to a single-process one (:func:`pipeline.pseudo.io.merge_shards`).
+:func:`run_sharded` is the one sequence of these stages (single process, shard, merge,
+torchrun barriers).
 """
 
 from __future__ import annotations
 
-import contextlib
 import os
-from collections.abc import Iterator
+from collections.abc import Callable
 from datetime import timedelta
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol, TypeVar
 
 import numpy as np
 
@@ -201,12 +202,32 @@ def wrap_ddp(model, device: str, sync_batchnorm: bool = False):
     return DistributedDataParallel(model, device_ids=ids, output_device=dev.index if ids else None)
 
 
+class _HasSamples(Protocol):
+    """Samples with ids that can be subset by position (e.g. PreparedData)."""
+
+    sample_ids: list[str]
+
+    def subset(self, index: np.ndarray) -> Any: ...
+
+
+_Samples = TypeVar("_Samples", bound=_HasSamples)
+
+
+class ShardOptions(NamedTuple):
+    """A sharded stage's ``--shard-index I``, ``--shard-count N`` and ``--merge`` options."""
+
+    index: int | None = None
+    count: int | None = None
+    merge: bool = False
+
+
 class Shard(NamedTuple):
     """Which part of the samples a process handles, and what it does.
 
     ``count == 1 and not staged``: a plain single-process run (writes the artifact directly).
     ``staged``: write part ``index`` into the staging directory (separate processes, or one
     rank of torchrun). ``merge_only``: merge the staged parts into the artifact, no compute.
+    ``key``: the run key (:func:`run_key`) a staged part carries and a merge checks.
     """
 
     index: int = 0
@@ -214,19 +235,31 @@ class Shard(NamedTuple):
     staged: bool = False
     merge_only: bool = False
     torchrun: bool = False
+    key: str = ""
 
     @property
     def single(self) -> bool:
         return not self.staged and not self.merge_only
 
+    @property
+    def label(self) -> str:
+        """`` (shard I of N)`` for a staged part, empty for a single process (log lines)."""
+        return "" if self.single else f" (shard {self.index} of {self.count})"
 
-def resolve_shard(
-    shard_index: int | None, shard_count: int | None, merge: bool, env: DistEnv
-) -> Shard:
+    def select(self, data: _Samples) -> _Samples:
+        """This process's samples of ``data``: all of it, in its order, for a single process;
+        else shard ``index``'s samples by :func:`shard_positions` (groups of one)."""
+        if self.single:
+            return data
+        return data.subset(shard_positions(data.sample_ids, self.index, self.count))
+
+
+def resolve_shard(options: ShardOptions, env: DistEnv, key: str = "") -> Shard:
     """The :class:`Shard` of a stage from its ``--shard-index/--shard-count/--merge`` options
     and torchrun's environment (under torchrun each rank is a shard and rank 0 merges)."""
     from pipeline.errors import UserError
 
+    shard_index, shard_count, merge = options
     explicit = shard_index is not None or shard_count is not None or merge
     if env.distributed:
         if explicit:
@@ -235,22 +268,22 @@ def resolve_shard(
                 f"(WORLD_SIZE={env.world_size}): under torchrun every rank is one shard and "
                 "rank 0 merges"
             )
-        return Shard(env.rank, env.world_size, staged=True, torchrun=True)
+        return Shard(env.rank, env.world_size, staged=True, torchrun=True, key=key)
     if merge:
         if shard_index is not None:
             raise UserError("--merge takes --shard-count N only (it merges every shard)")
         if shard_count is None or shard_count < 1:
             raise UserError("--merge needs --shard-count N (the number of shards to merge)")
-        return Shard(0, shard_count, merge_only=True)
+        return Shard(0, shard_count, merge_only=True, key=key)
     if not explicit:
-        return Shard()
+        return Shard(key=key)
     if shard_index is None or shard_count is None:
         raise UserError("--shard-index I and --shard-count N go together")
     if shard_count < 1 or not 0 <= shard_index < shard_count:
         raise UserError(
             f"--shard-index {shard_index} --shard-count {shard_count}: expected 0 <= I < N"
         )
-    return Shard(shard_index, shard_count, staged=True)
+    return Shard(shard_index, shard_count, staged=True, key=key)
 
 
 def shard_positions(sample_ids: list[str], index: int, count: int, group: int = 1) -> np.ndarray:
@@ -272,17 +305,33 @@ def run_key(stage: str, config: dict, inputs: list[Path], **facts: Any) -> str:
     return fingerprint({"stage": stage, "config": config, **facts}, inputs)[:32]
 
 
-@contextlib.contextmanager
-def sharded_stage(
-    shard_index: int | None, shard_count: int | None, merge: bool
-) -> Iterator[tuple[Shard, DistEnv]]:
-    """Set-up and tear-down shared by the sharded stages (infer, filter, search): the shard of
-    this process (from the options or torchrun's env) and, under torchrun, a gloo group used
-    only for the barriers around the merge."""
+def run_sharded(
+    options: ShardOptions,
+    key: str,
+    part: Callable[[Shard], None],
+    merge: Callable[[Shard], None],
+) -> None:
+    """Run a sharded stage (infer, filter, search) in this process.
+
+    ``part(shard)`` computes this process's samples and writes them: the artifact itself for a
+    single process (``shard.single``), else the staged part ``shard.index``. ``merge(shard)``
+    merges the ``shard.count`` staged parts into the artifact (and writes what is computed from
+    the whole artifact). The sequence: a single process or a separate shard process runs
+    ``part`` only; ``--merge`` runs ``merge`` only; under torchrun every rank runs ``part``,
+    waits for all, rank 0 runs ``merge`` and every rank waits for it (a gloo group, formed
+    here and used only for these barriers, whatever device the stage computes on).
+    """
     env = from_env()
-    shard = resolve_shard(shard_index, shard_count, merge, env)
+    shard = resolve_shard(options, env, key)
     init(env, "cpu")
     try:
-        yield shard, env
+        if not shard.merge_only:
+            part(shard)
+            if not shard.torchrun:
+                return
+            barrier()  # every shard is staged
+        if env.is_main:
+            merge(shard)
+        barrier()  # no rank exits before the artifact is merged
     finally:
         shutdown()

@@ -44,8 +44,8 @@ def load_checkpoint(path: str | Path, expect_model_args: Any | None = None) -> d
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # truncated zip, foreign pickle, ...
-        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-        blocked = [ln for ln in lines if "GLOBAL" in ln]
+        lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+        blocked = [line for line in lines if "GLOBAL" in line]
         if isinstance(exc, pickle.UnpicklingError) and blocked:  # refused by weights_only
             raise DataError(
                 f"{path}: refused: holds pickled objects other than tensors and "

@@ -8,20 +8,18 @@ epoch ``e`` and every random draw inside it (dropout, lifter augmentation) deriv
 ``(seed, e)`` only, so a run resumed from the checkpoint of epoch ``e - 1`` continues exactly as
 an uninterrupted one would.
 
-Data parallel (under torchrun, see :mod:`pipeline.runtime.distributed`): when a process group with
-``world_size > 1`` is initialised, :func:`train` wraps the model in DistributedDataParallel and
-each rank trains on ``batch[rank::world_size]`` of every global batch of :func:`epoch_batches`
-(the same batches, in the same order, as one process); the logged losses are averaged over the
-ranks. Dropout and augmentation draws are seeded per rank. MC inference (:func:`mc_predict`)
-seeds each batch from ``(seed, global batch number)`` when given a seed, so its result does not
-depend on which process runs which batch.
+Data parallel: under a process group of ``world_size > 1`` :func:`train` wraps the model in
+DistributedDataParallel, each rank trains on ``batch[rank::world_size]`` of the same global
+batches and the logged losses are averaged over the ranks (:mod:`pipeline.runtime.distributed`,
+docs/scaling.md). :func:`mc_predict` given a seed seeds each batch from ``(seed, global batch
+number)``, so its result does not depend on which process runs which batch.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -53,19 +51,22 @@ class TrainSet(NamedTuple):
 
 @dataclass(frozen=True)
 class TrainArgs:
+    """One training run's settings (built from the ``train`` config section by pph.build; no
+    defaults: params.yaml holds them)."""
+
     epochs: int
     batch_size: int
     unlabeled_fraction: float
     lr: float
     weight_decay: float
-    lr_decay_epochs: tuple[int, ...] = ()
-    steps_per_epoch: int = 0  # 0: one pass over all samples used
-    weights: LossWeights = field(default_factory=LossWeights)
-    w_unlabeled: float = 1.0
-    seed: int = 0
-    device: str = "cpu"
-    amp: bool = False
-    sync_batchnorm: bool = False  # distributed CUDA runs only (pipeline.runtime.distributed)
+    lr_decay_epochs: tuple[int, ...]
+    steps_per_epoch: int  # 0: one pass over all samples used
+    weights: LossWeights
+    w_unlabeled: float
+    seed: int
+    device: str
+    amp: bool
+    sync_batchnorm: bool  # distributed CUDA runs only (pipeline.runtime.distributed)
 
 
 def epoch_batches(
@@ -79,16 +80,16 @@ def epoch_batches(
     """Index batches of one epoch (``steps`` of them, or one pass when 0); every batch mixes
     both kinds when both exist."""
     rng = np.random.default_rng([seed, epoch, 7919])
-    lab, unl = np.flatnonzero(is_labeled), np.flatnonzero(~is_labeled)
-    n = len(lab) + len(unl)
-    if n == 0:
+    labeled, unlabeled = np.flatnonzero(is_labeled), np.flatnonzero(~is_labeled)
+    n_samples = len(labeled) + len(unlabeled)
+    if n_samples == 0:
         return []
-    n_batches = steps if steps > 0 else math.ceil(n / batch_size)
-    if len(lab) and len(unl):
+    n_batches = steps if steps > 0 else math.ceil(n_samples / batch_size)
+    if len(labeled) and len(unlabeled):
         n_unl = min(max(1, round(batch_size * unlabeled_fraction)), batch_size - 1)
     else:
-        n_unl = batch_size if len(unl) else 0
-    n_lab = batch_size - n_unl
+        n_unl = batch_size if len(unlabeled) else 0
+    n_lab = batch_size - n_unl  # labeled samples per batch
 
     def stream(pool: np.ndarray, count: int) -> np.ndarray:
         if count == 0 or len(pool) == 0:
@@ -96,8 +97,8 @@ def epoch_batches(
         reps = math.ceil(count / len(pool))
         return np.concatenate([rng.permutation(pool) for _ in range(reps)])[:count]
 
-    lab_stream = stream(lab, n_lab * n_batches)
-    unl_stream = stream(unl, n_unl * n_batches)
+    lab_stream = stream(labeled, n_lab * n_batches)
+    unl_stream = stream(unlabeled, n_unl * n_batches)
     batches = []
     for b in range(n_batches):
         parts = [lab_stream[b * n_lab : (b + 1) * n_lab], unl_stream[b * n_unl : (b + 1) * n_unl]]
@@ -105,11 +106,16 @@ def epoch_batches(
     return batches
 
 
+def image_tensor(images: np.ndarray, device: torch.device) -> torch.Tensor:
+    """``(B, H, W, 3)`` uint8 images as a ``(B, 3, H, W)`` float tensor in [0, 1] on ``device``."""
+    return torch.from_numpy(images).to(device).permute(0, 3, 1, 2).float() / 255.0
+
+
 def to_tensors(
     data: TrainSet, index: np.ndarray, device: torch.device
 ) -> tuple[torch.Tensor, Targets]:
     """Images ``(B, 3, H, W)`` float in [0, 1] and :class:`Targets` for ``index``."""
-    images = torch.from_numpy(data.images[index]).to(device).permute(0, 3, 1, 2).float() / 255.0
+    images = image_tensor(data.images[index], device)
     seg = torch.from_numpy(data.segmentation[index].astype(np.int64)).to(device)
     targets = Targets(
         keypoints_2d=torch.from_numpy(data.target_2d[index]).to(device),
@@ -122,14 +128,17 @@ def to_tensors(
 
 
 def scale_unlabeled(terms: dict[str, torch.Tensor], w_unlabeled: float) -> dict[str, torch.Tensor]:
+    """The loss terms with every ``*_unlabeled`` one multiplied by ``w_unlabeled``."""
     return {k: v * w_unlabeled if k.endswith("_unlabeled") else v for k, v in terms.items()}
 
 
 def lr_at(args: TrainArgs, epoch: int) -> float:
+    """The learning rate of ``epoch``: ``args.lr``, times 0.1 per decay epoch reached."""
     return args.lr * 0.1 ** sum(epoch >= e for e in args.lr_decay_epochs)
 
 
 def make_optimizer(model: PPHNet, args: TrainArgs) -> torch.optim.Optimizer:
+    """AdamW over the trainable parameters (a frozen backbone's are left out)."""
     params = [p for p in model.parameters() if p.requires_grad]
     return torch.optim.AdamW(params, lr=args.lr, weight_decay=args.weight_decay)
 
@@ -231,25 +240,25 @@ def predict(
     desc: str = "predict",
 ) -> Predictions:
     """Deterministic (eval-mode) predictions for ``images (N, H, W, 3)`` uint8."""
-    dev = torch.device(device)
+    torch_device = torch.device(device)
     model.eval()
-    kp2, kp3, seg = [], [], []
+    points_2d, points_3d, seg_maps = [], [], []
     for start in tqdm(
         range(0, len(images), batch_size), desc=desc, disable=not progress, leave=False
     ):
-        sl = slice(start, start + batch_size)
-        x = torch.from_numpy(images[sl]).to(dev).permute(0, 3, 1, 2).float() / 255.0
-        out = model(x, torch.from_numpy(class_mask[sl]).to(dev))
-        kp2.append(out.keypoints_2d.float().cpu().numpy())
-        kp3.append(out.keypoints_3d.float().cpu().numpy())
-        if out.segmentation_logits is not None:
-            seg.append(out.segmentation_logits.argmax(1).to(torch.uint8).cpu().numpy())
-    k = class_mask.shape[1]
+        rows = slice(start, start + batch_size)
+        batch = image_tensor(images[rows], torch_device)
+        outputs = model(batch, torch.from_numpy(class_mask[rows]).to(torch_device))
+        points_2d.append(outputs.keypoints_2d.float().cpu().numpy())
+        points_3d.append(outputs.keypoints_3d.float().cpu().numpy())
+        if outputs.segmentation_logits is not None:
+            seg_maps.append(outputs.segmentation_logits.argmax(1).to(torch.uint8).cpu().numpy())
+    n_keypoints = class_mask.shape[1]
     size = images.shape[1]
     return Predictions(
-        np.concatenate(kp2) if kp2 else np.zeros((0, k, 2), np.float32),
-        np.concatenate(kp3) if kp3 else np.zeros((0, k, 3), np.float32),
-        (np.concatenate(seg) if seg else np.zeros((0, size, size), np.uint8))
+        np.concatenate(points_2d) if points_2d else np.zeros((0, n_keypoints, 2), np.float32),
+        np.concatenate(points_3d) if points_3d else np.zeros((0, n_keypoints, 3), np.float32),
+        (np.concatenate(seg_maps) if seg_maps else np.zeros((0, size, size), np.uint8))
         if model.segmentation is not None
         else None,
     )
@@ -300,11 +309,12 @@ def mc_predict(
     """
     from pipeline.pseudo.mc import mc_certainty
 
-    dev = torch.device(device)
+    torch_device = torch.device(device)
     if len(images) == 0:  # e.g. a shard without batches
-        k, size = class_mask.shape[1], images.shape[1]
+        n_keypoints, size = class_mask.shape[1], images.shape[1]
         empty = np.zeros((0, size, size), np.float32)
-        return MCPredictions(np.zeros((0, k, 2), np.float32), np.zeros((0, k, 3), np.float32),
+        return MCPredictions(np.zeros((0, n_keypoints, 2), np.float32),
+                             np.zeros((0, n_keypoints, 3), np.float32),
                              empty.astype(np.uint8), empty.astype(bool), empty, empty)
     model.eval()
     model.set_mc_dropout(True)
@@ -320,11 +330,11 @@ def mc_predict(
             if seed is not None:
                 torch.manual_seed(mc_batch_seed(seed, j if batch_index is None
                                                 else int(batch_index[j])))
-            sl = slice(start, start + batch_size)
-            x = torch.from_numpy(images[sl]).to(dev).permute(0, 3, 1, 2).float() / 255.0
-            feats = model.forward_features(x)
-            out = model.forward_heads(feats, torch.from_numpy(class_mask[sl]).to(dev),
-                                      with_segmentation=False)
+            rows = slice(start, start + batch_size)
+            batch = image_tensor(images[rows], torch_device)
+            feats = model.forward_features(batch)
+            masks = torch.from_numpy(class_mask[rows]).to(torch_device)
+            outputs = model.forward_heads(feats, masks, with_segmentation=False)
             logits = model.segment_mc(feats, n_dropout, full_resolution=False)  # (N_D,B,S,h,w)
             mc = mc_certainty(logits.transpose(0, 1).float().cpu(), alpha)  # native stride 4
             mean_prob = logits.float().softmax(dim=2).mean(0)  # (B, S, h, w)
@@ -337,8 +347,8 @@ def mc_predict(
             native = torch.from_numpy(mc.labels.astype(np.int64))[:, None].float()
             native = torch.nn.functional.interpolate(native, size=(size, size), mode="nearest")
             same = labels.cpu() == native[:, 0].long()
-            chunks["keypoints_2d"].append(out.keypoints_2d.float().cpu().numpy())
-            chunks["keypoints_3d"].append(out.keypoints_3d.float().cpu().numpy())
+            chunks["keypoints_2d"].append(outputs.keypoints_2d.float().cpu().numpy())
+            chunks["keypoints_3d"].append(outputs.keypoints_3d.float().cpu().numpy())
             chunks["labels"].append(labels.to(torch.uint8).cpu().numpy())
             chunks["certain"].append(((p_full < alpha) & same).numpy())
             chunks["p_value"].append(p_full.numpy().astype(np.float32))

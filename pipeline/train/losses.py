@@ -76,7 +76,11 @@ class Targets(NamedTuple):
 
 @dataclass(frozen=True)
 class LossWeights:
-    """Weights of the loss terms (labeled and unlabeled terms share a weight)."""
+    """Weights of the loss terms (labeled and unlabeled terms share a weight).
+
+    The fields are ``params.yaml``'s ``train.w_*`` of the same names; the defaults (1.0, an
+    unweighted sum) are params.yaml's values, and tests/test_config.py keeps them equal.
+    """
 
     w_2d: float = 1.0
     w_seg: float = 1.0

@@ -1,0 +1,184 @@
+"""One recursion's training run, resumable: what ``pph train -r rK`` does, from a notebook too.
+
+:func:`train_recursion` checks the labels, builds the training set and the model (from an
+``init`` checkpoint when given), trains (:func:`pipeline.train.engine.train`) and writes the
+model checkpoint and the training curve (:func:`write_curve`). After every epoch it saves a
+resume checkpoint ``<resume_dir>/<recursion>.pt`` keyed by a fingerprint of the resolved config,
+the recursion, the world size and the input files; a run started again under the same key
+continues after its last epoch and ends with the weights of an uninterrupted run
+(docs/reliability.md, Resume). The resume file goes once the model is written.
+
+Under torchrun every rank calls it (:mod:`pipeline.runtime.distributed`, docs/scaling.md): rank
+0 alone writes files and logs; barriers keep the other ranks from running ahead of those writes
+or returning before the model exists. The caller shuts the process group down.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from pipeline.data.prepared import PreparedData
+from pipeline.errors import DataError
+from pipeline.hulls import HullSet
+from pipeline.nets import ModelArgs, build_model
+from pipeline.runtime import distributed
+from pipeline.runtime.atomic import write_text
+from pipeline.runtime.fingerprint import fingerprint
+from pipeline.train.checkpoint import load_checkpoint, save_checkpoint
+from pipeline.train.engine import TrainArgs, make_optimizer, train
+from pipeline.train.trainset import recursion_trainset
+
+CurveRows = list[dict[str, float]]  # one row per epoch: "epoch", "lr" and the mean loss terms
+
+
+def write_curve(path: str | Path, rows: CurveRows) -> None:
+    """Atomically write the training curve CSV: ``epoch`` first, then the other columns
+    sorted; floats with 6 significant digits."""
+    buf = io.StringIO()
+    columns = sorted({k for row in rows for k in row}, key=lambda k: (k != "epoch", k))
+    writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+    write_text(path, buf.getvalue())
+
+
+def _resume_state(path: Path, key: str, model_args: ModelArgs) -> dict[str, Any] | None:
+    """The resume checkpoint at ``path`` if it is readable and was written under ``key``."""
+    if not path.is_file():
+        return None
+    try:
+        state = load_checkpoint(path, model_args)
+    except DataError:
+        return None
+    return state if state.get("fingerprint") == key else None
+
+
+def train_recursion(
+    prepared: PreparedData,
+    hulls: HullSet,
+    pseudo: tuple[np.ndarray, np.ndarray] | None,
+    model_args: ModelArgs,
+    train_args: TrainArgs,
+    *,
+    recursion: str,
+    config: dict[str, Any],
+    input_paths: Sequence[Path],
+    init: Path | None,
+    resume_dir: Path,
+    model_path: Path,
+    curve_path: Path,
+    env: distributed.DistEnv = distributed.DistEnv(0, 1, 0),
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> CurveRows:
+    """Train recursion ``recursion``'s model; write ``model_path`` and ``curve_path`` (rank 0)
+    and return the curve rows.
+
+    ``pseudo``: the unlabeled samples' ``(targets_px, pseudo_labels)`` as
+    :func:`pipeline.pseudo.io.read_pseudo_for_training` returns them, or None (labeled samples
+    only). ``input_paths``: the files ``prepared`` (first; named in errors) and ``pseudo`` were
+    read from. ``init``: the checkpoint to start from, None for fresh weights. ``config`` (the
+    resolved configuration) and ``recursion`` are stored in the model checkpoint; with the input
+    files, ``init`` and the world size they key the resume checkpoint.
+
+    Raises :class:`DataError` when no sample is labeled, a category of ``hulls`` has no labeled
+    sample, or (under torchrun) ``train_args.batch_size`` does not split over the ranks.
+    """
+    trainset = recursion_trainset(prepared, hulls, pseudo, input_paths[0])
+    if env.distributed:
+        train_args = dataclasses.replace(
+            train_args, device=distributed.device_for(train_args.device, env)
+        )
+        if train_args.batch_size % env.world_size:
+            raise DataError(
+                f"train.batch_size {train_args.batch_size} is the global batch; it must be a "
+                f"multiple of WORLD_SIZE={env.world_size}"
+            )
+        distributed.init(env, train_args.device)
+    main = env.is_main
+    torch.manual_seed(train_args.seed)
+    model = build_model(model_args)
+    keyed_paths = list(input_paths)
+    if init is not None:
+        model.load_state_dict(load_checkpoint(init, model_args)["model"])
+        keyed_paths.append(init)
+    model.to(train_args.device)
+    optimizer = make_optimizer(model, train_args)
+
+    key = fingerprint(
+        {"config": config, "recursion": recursion, "world_size": env.world_size}, keyed_paths
+    )
+    resume_path = resume_dir / f"{recursion}.pt"
+    start, rows = 0, []
+    state = _resume_state(resume_path, key, model_args)
+    if state is not None:
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        start, rows = int(state["epoch"]), list(state["logs"])
+        if main:
+            log(f"resuming {recursion} after epoch {start}")
+    distributed.barrier()  # every rank has read the resume state before rank 0 rewrites it
+
+    def on_epoch_end(epoch: int, row: dict[str, float]) -> None:
+        rows.append(row)
+        if main:
+            save_checkpoint(
+                resume_path,
+                {
+                    "fingerprint": key,
+                    "model_args": dataclasses.asdict(model_args),
+                    "epoch": epoch + 1,
+                    "logs": rows,
+                    "model": model.state_dict(),
+                    "optimizer": optimizer.state_dict(),
+                },
+            )
+            write_curve(curve_path, rows)
+        distributed.barrier()
+
+    n_labeled = int(trainset.is_labeled.sum())
+    if main:
+        ranks = f" x {env.world_size} ranks" if env.distributed else ""
+        log(
+            f"train {recursion}: {n_labeled} labeled + {len(trainset) - n_labeled} unlabeled "
+            f"samples, {train_args.epochs} epochs on {train_args.device}{ranks}"
+        )
+    train(
+        model,
+        trainset,
+        train_args,
+        optimizer,
+        start_epoch=start,
+        on_epoch_end=on_epoch_end,
+        progress=progress,
+    )
+    if main:
+        write_curve(curve_path, rows)
+        save_checkpoint(
+            model_path,
+            {
+                "model_args": dataclasses.asdict(model_args),
+                "config": config,
+                "recursion": recursion,
+                "epochs": train_args.epochs,
+                "model": {k: v.cpu() for k, v in model.state_dict().items()},
+            },
+        )
+        resume_path.unlink(missing_ok=True)
+    distributed.barrier()  # no rank returns before the model is written
+    if main:
+        last = rows[-1] if rows else {}
+        log(f"wrote {model_path} (final loss_total {last.get('loss_total', float('nan')):.4f})")
+    return rows
+
+
+__all__ = ["CurveRows", "train_recursion", "write_curve"]
