@@ -193,6 +193,7 @@ stages:
         - pipeline/nets
         - pipeline/ops
         - pipeline/pseudo/__init__.py
+        - pipeline/pseudo/inference.py
         - pipeline/pseudo/io.py
         - pipeline/pseudo/mc.py
         - pipeline/pseudo/welch.py
@@ -401,15 +402,16 @@ stages:
       - pipeline/eval
       - pipeline/hulls
       - pipeline/ops/__init__.py
+      - pipeline/ops/coords.py
       - pipeline/ops/raster.py
       - pipeline/pseudo/__init__.py
       - pipeline/pseudo/io.py
       - pipeline/report/__init__.py
       - pipeline/report/figures.py
+      - pipeline/report/gallery.py
+      - pipeline/report/summary.py
       - pipeline/report/tables.py
-      - pipeline/runtime/__init__.py
-      - pipeline/runtime/atomic.py
-      - pipeline/runtime/numerics.py
+      - pipeline/runtime
       - pipeline/synth
       - data
     params:

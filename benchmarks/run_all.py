@@ -9,20 +9,19 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
-from pathlib import Path
 
-from benchmarks.settings import SkipBenchmark
+from benchmarks.settings import REPORTS, SkipBenchmark
 
 BENCHES = (
     "bench_raster",
     "bench_synth",
+    "bench_prepare",
     "bench_welch",
     "bench_search",
     "bench_infer",
     "bench_numerics",
     "bench_recursion",
 )
-OUT = Path(__file__).resolve().parents[1] / "reports" / "bench"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -38,12 +37,12 @@ def main(argv: list[str] | None = None) -> None:
         except SkipBenchmark as skip:
             print(f"skipped: {skip}")
             continue
-        path = OUT / f"{name.removeprefix('bench_')}.json"
+        path = REPORTS / f"{name.removeprefix('bench_')}.json"
         if path.is_file():
             results[name] = json.loads(path.read_text())
-    OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / "all.json").write_text(json.dumps(results, indent=2) + "\n")
-    print(f"\nwrote {OUT / 'all.json'}")
+    REPORTS.mkdir(parents=True, exist_ok=True)
+    (REPORTS / "all.json").write_text(json.dumps(results, indent=2) + "\n")
+    print(f"\nwrote {REPORTS / 'all.json'}")
 
 
 if __name__ == "__main__":

@@ -393,3 +393,52 @@ def small_dataset(base: Path, hulls) -> SmallDataset:
     val = build_entries(VAL_SPECS, hulls, root, "val", seed=2)
     return SmallDataset(write_json(base / "pascal3d_train.json", train),
                         write_json(base / "pascal3d_val.json", val), root, train, val)
+
+
+def generated_dataset(
+    base: Path,
+    hulls,
+    n_train: int,
+    n_val: int,
+    image_hw: tuple[int, int] = (240, 320),
+    n_images: int = 24,
+    seed: int = 0,
+) -> SmallDataset:
+    """``n_train`` / ``n_val`` entries cycling over every class of ``hulls`` (all 12 for the
+    built-in ``pascal3d`` hulls) in random poses, written as C3DPO's JSON files. Entries share
+    ``n_images`` noise JPEGs (objects drawn over a common background, as real photographs
+    hold several), so thousands of entries cost little disk; the visibility comes from the
+    posed template's z-buffer. For the smoke test and the prepare memory benchmark."""
+    rng = np.random.default_rng(seed)
+    root = base / "images"
+    h, w = image_hw
+    rels = [f"shared/{i:03d}.jpg" for i in range(n_images)]
+    for rel in rels:
+        write_image(root, rel, (rng.random((h, w, 3)) * 120 + 60).astype(np.uint8))
+    classes = list(hulls.category_names)
+
+    def entries(n: int) -> list[dict]:
+        out = []
+        for i in range(n):
+            cls = classes[i % len(classes)]
+            cat = hulls[cls]
+            kp = cat.keypoints
+            defined = (
+                table_defined(kp, bool(rng.integers(2))) if cls == "diningtable"
+                else np.ones(len(kp), bool)
+            )
+            scale = min(h, w) * rng.uniform(0.25, 0.4)
+            centre = (w / 2 + rng.uniform(-0.15, 0.15) * w, h / 2 + rng.uniform(-0.1, 0.1) * h)
+            az, el = rng.uniform(-np.pi, np.pi), rng.uniform(0.1, 0.6)
+            kp3 = project(template(cls, kp), az, el, scale, centre)
+            kp3[:, 2] += rng.uniform(-50, 50)
+            vis = annotated_visibility(cat.local_planes(), kp3, h, w, defined)
+            lo = np.clip(kp3[defined, :2].min(0), 0, [w - 1, h - 1])
+            hi = np.clip(kp3[defined, :2].max(0), 0, [w - 1, h - 1])
+            box = [*lo.tolist(), *np.maximum(hi - lo, 4.0).tolist()]  # the whole object's box
+            out.append(make_entry(cls, kp3, vis, rels[i % n_images], defined, bbox=box))
+        return out
+
+    train, val = entries(n_train), entries(n_val)
+    return SmallDataset(write_json(base / "pascal3d_train.json", train),
+                        write_json(base / "pascal3d_val.json", val), root, train, val)

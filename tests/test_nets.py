@@ -1,12 +1,12 @@
 """Smoke tests for every head (timm style) and reference tests for the C3DPO lifter."""
 
 import dataclasses
-import importlib.util
 import math
 
 import pytest
 import torch
 
+from pipeline.errors import UserError
 from pipeline.nets import ModelArgs, build_backbone, build_model
 from pipeline.nets.coordconv import CoordConv2d, coordinate_channels
 from pipeline.nets.lifter import C3DPOLifter
@@ -26,17 +26,27 @@ def tiny_args(**overrides) -> ModelArgs:
         num_keypoints=K,
         num_seg_classes=S,
         image_size=SIZE,
+        backbone="compact",
+        backbone_weights=None,
+        freeze_backbone=False,
         d_model=32,
         n_heads=2,
         n_encoder_layers=1,
         n_decoder_layers=2,
         dim_feedforward=32,
+        transformer_dropout=0.1,
         seg_channels=16,
+        seg_dropout=0.1,
+        coordconv=True,
+        with_segmentation=True,
         lifter_width=32,
         lifter_layers=1,
         shape_basis=4,
         context_dim=8,
+        lifter_input_scale=1.0,
         n_canonical_rotations=2,
+        inplane_augment_angle=math.pi / 8,
+        detach_lifter_input=False,
     )
     base.update(overrides)
     return ModelArgs(**base)
@@ -214,11 +224,8 @@ def test_compact_backbone_pyramid():
 
 
 def test_resnet_backbone_errors(tmp_path):
-    with pytest.raises(FileNotFoundError, match="does not exist"):
+    with pytest.raises(UserError, match="does not exist"):  # tests/test_resnet.py: the rest
         build_backbone("resnet18", tmp_path / "missing.pth")
-    if importlib.util.find_spec("torchvision") is None:
-        with pytest.raises(ImportError, match="torchvision"):
-            build_backbone("resnet50")
     with pytest.raises(ValueError, match="unknown backbone"):
         build_backbone("vgg")
 

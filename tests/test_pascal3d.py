@@ -20,7 +20,9 @@ from pipeline.data.pascal3d import (
     c3dpo_box_visibility,
     crop_image,
     crop_window,
+    frame_offsets,
     pascal3d_records,
+    scan_pascal3d,
     segmentation_from_keypoints,
 )
 from pipeline.data.prepared import load_prepared, write_prepared
@@ -386,8 +388,9 @@ def test_car_from_the_front_left_labels_left_front_roof(tmp_path, hulls3):
 def test_segmentation_never_reads_kp_loc_3d(tmp_path, dataset, hulls3):
     scrambled = json.loads(dataset.train_json.read_text())
     rng = np.random.default_rng(0)
-    for e in scrambled["data"]:
-        e["kp_loc_3d"] = rng.normal(0, 500, (3, 124)).tolist()
+    for e in scrambled["data"]:  # any depth, x-y moved within the frame check's tolerance
+        xy = np.asarray(e["kp_loc"]) + rng.normal(0, 2.0, (2, 124))
+        e["kp_loc_3d"] = np.concatenate([xy, rng.normal(0, 500, (1, 124))]).tolist()
     js = tmp_path / "scrambled.json"
     js.write_text(json.dumps(scrambled))
     a = pascal3d_records(hulls3, dataset.train_json, dataset.image_root, "train", SIZE,
@@ -484,7 +487,8 @@ BAD_CASES = {
                                       "'spaceship'"),
     "count disagrees": (_extra_keypoint, "entry 0: field class_mask: class car has 13 keypoints "
                                          "in the file but 12 in hull set 'pascal3d'"),
-    "mask differs": (_shifted_mask, "entry 1: field class_mask: differs from entry 0"),
+    "mask differs": (_shifted_mask, "entry 1: field class_mask: expected class car's "
+                     "keypoints 8-19 (as in entry 0), got 9-20"),
     "no image path": (_no_path_field, "entry 1: missing field image_path (or file_name)"),
     "absolute path": (_set([0, ("image_path", "/etc/passwd")]),
                       "entry 0: field image_path: absolute path '/etc/passwd' refused"),
@@ -606,6 +610,61 @@ def test_prepare_stage_bad_input_exits_2(breakage, expected, dataset, tmp_path):
     assert expected in lines[0]
 
 
+@pytest.mark.parametrize("content, expected", [
+    ('{"dataset": "pascal3d", "data": []}', "no entries (expected C3DPO's PASCAL3D+ entries)"),
+    ("[]", "no entries"),
+    ("", "empty file"),
+    ('{"dataset": "pascal3d", "data": 3}', "field data: expected a list of entries"),
+])
+def test_empty_input_is_refused_and_the_good_output_stays(content, expected, tmp_path):
+    ds = F.small_dataset(tmp_path / "ds", load_hulls("pascal3d"))
+    out = tmp_path / "out"
+    assert run_cli(*_prepare_args(ds, out)).returncode == 0
+    before = {f.name: f.read_bytes() for f in out.iterdir()}
+    ds.val_json.write_text(content)
+    res = run_cli(*_prepare_args(ds, out))
+    assert res.returncode == 2, res.stderr
+    (line,) = res.stderr.strip().splitlines()
+    assert line.startswith(f"error: {ds.val_json}: ") and expected in line, line
+    assert {f.name: f.read_bytes() for f in out.iterdir()} == before  # nothing replaced
+
+
+def test_a_file_of_other_classes_only_is_refused(tmp_path):
+    ds = F.small_dataset(tmp_path / "ds", load_hulls("pascal3d"))
+    res = run_cli(*_prepare_args(ds, tmp_path / "out", "--set", "data.categories=[bus]"))
+    assert res.returncode == 2
+    assert "none of its 11 entries is of the run's classes (bus)" in res.stderr, res.stderr
+
+
+def test_both_json_files_are_checked_before_any_image_is_converted(tmp_path):
+    """A val mistake is reported before the train images (all corrupt here) are read."""
+    ds = F.small_dataset(tmp_path / "ds", load_hulls("pascal3d"))
+    for entry in json.loads(ds.train_json.read_text())["data"]:
+        (ds.image_root / (entry.get("image_path") or entry["file_name"])).write_bytes(b"x")
+    data = json.loads(ds.val_json.read_text())
+    del data["data"][1]["kp_vis"]
+    ds.val_json.write_text(json.dumps(data))
+    res = run_cli(*_prepare_args(ds, tmp_path / "out"))
+    assert res.returncode == 2
+    assert res.stderr.strip() == f"error: {ds.val_json}: entry 1: missing field kp_vis"
+
+
+def test_the_progress_bar_is_closed_before_the_error_line(tmp_path):
+    ds = F.small_dataset(tmp_path / "ds", load_hulls("pascal3d"))
+    first = json.loads(ds.train_json.read_text())["data"][3]
+    first = first.get("image_path") or first["file_name"]
+    (ds.image_root / first).write_bytes(b"not an image")
+    res = subprocess.run(
+        [sys.executable, "-m", "pph", *_prepare_args(ds, tmp_path / "out")], cwd=ROOT,
+        capture_output=True, text=True, timeout=120,
+        env={**os.environ, "TQDM_MININTERVAL": "0"},
+    )
+    assert res.returncode == 2
+    error = [ln for ln in res.stderr.split("\n") if "error:" in ln]
+    assert len(error) == 1 and error[0].startswith("error: "), res.stderr  # no bar fragment
+    assert "is not a readable image" in error[0]
+
+
 # ---------------------------------------------------------------------------------------------
 # evaluation parity with C3DPO
 
@@ -679,3 +738,49 @@ def test_undefined_keypoints_of_a_sample_do_not_count(dataset, hulls3):
 def test_jpeg_and_png_images_both_load(train_records):
     # train car 1 and chair 2 are JPEG (file_name / image_path fields): decoded, not blank.
     assert train_records[0].images[1].mean() > 20 and train_records[1].images[2].mean() > 20
+
+
+# ---------------------------------------------------------------------------------------------
+# the 3D frame: kp_loc_3d's x-y must be kp_loc's pixel frame
+
+
+def _centroid(xy: np.ndarray) -> np.ndarray:
+    """The mean of the keypoints that are set (the class's), as a column."""
+    return xy[:, (xy != 0).any(0)].mean(1, keepdims=True)
+
+
+def _with_3d(dataset, tmp_path: Path, name: str, change) -> Path:
+    data = json.loads(dataset.train_json.read_text())
+    for e in data["data"]:
+        e["kp_loc_3d"] = change(np.asarray(e["kp_loc"]), np.asarray(e["kp_loc_3d"])).tolist()
+    js = tmp_path / f"{name}.json"
+    js.write_text(json.dumps(data))
+    return js
+
+
+@pytest.mark.parametrize(
+    "name, change",
+    [
+        ("normalised", lambda xy, x3: np.concatenate([xy / 500.0 - 0.5, x3[2:]])),
+        ("centred", lambda xy, x3: np.concatenate([xy - _centroid(xy), x3[2:]])),
+        ("swapped", lambda xy, x3: np.concatenate([xy[::-1], x3[2:]])),
+        ("scrambled", lambda xy, x3: np.random.default_rng(0).normal(0, 500, x3.shape)),
+    ],
+)
+def test_a_3d_frame_other_than_the_pixel_frame_is_refused(tmp_path, dataset, hulls3, name, change):
+    js = _with_3d(dataset, tmp_path, name, change)
+    with pytest.raises(DataError, match=r"field kp_loc_3d: its x-y lie a median \d+% of the box "
+                                        r"side away from kp_loc .* expected them in kp_loc's pixel "
+                                        r"frame \(within 10%\)"):
+        pascal3d_records(hulls3, js, dataset.image_root, "train", SIZE, progress=False)
+
+
+def test_the_frame_check_passes_annotation_noise(tmp_path, dataset, hulls3):
+    """A few pixels between the 2D clicks and the projected CAD points is not a frame error."""
+    rng = np.random.default_rng(1)
+    js = _with_3d(dataset, tmp_path, "noisy",
+                  lambda xy, x3: np.concatenate([xy + rng.normal(0, 3.0, xy.shape), x3[2:]]))
+    records = pascal3d_records(hulls3, js, dataset.image_root, "train", SIZE, progress=False)
+    offsets = frame_offsets(scan_pascal3d(hulls3, dataset.train_json, dataset.image_root,
+                                          "train").samples["car"])
+    assert records and np.nanmax(offsets) < 1e-6  # the fixture's own frames agree exactly

@@ -8,7 +8,9 @@ another version, with one line naming the file and what was expected.
 
 from __future__ import annotations
 
+import contextlib
 import json
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -21,19 +23,87 @@ from pipeline.runtime.atomic import atomic_path
 COMPRESSION = "zstd"
 
 
+ROW_GROUP_ROWS = 4096
+
+
+def _with_metadata(
+    schema: pa.Schema, schema_name: str, version: int, extra: dict[str, Any]
+) -> pa.Schema:
+    meta = dict(schema.metadata or {})
+    meta[b"pph.schema"] = schema_name.encode()
+    meta[b"pph.schema_version"] = str(version).encode()
+    meta[b"pph.extra"] = json.dumps(extra, sort_keys=True).encode()
+    return schema.with_metadata(meta)
+
+
 def write_table(
     path: str | Path, table: pa.Table, schema_name: str, version: int, extra: dict[str, Any]
 ) -> None:
     """Atomically write ``table`` with the schema name/version and ``extra`` (JSON) metadata."""
-    meta = dict(table.schema.metadata or {})
-    meta[b"pph.schema"] = schema_name.encode()
-    meta[b"pph.schema_version"] = str(version).encode()
-    meta[b"pph.extra"] = json.dumps(extra, sort_keys=True).encode()
-    table = table.replace_schema_metadata(meta)
+    table = table.replace_schema_metadata(
+        _with_metadata(table.schema, schema_name, version, extra).metadata
+    )
     with atomic_path(path) as tmp:
         pq.write_table(
-            table, tmp, compression=COMPRESSION, row_group_size=4096, write_statistics=False
+            table,
+            tmp,
+            compression=COMPRESSION,
+            row_group_size=ROW_GROUP_ROWS,
+            write_statistics=False,
         )
+
+
+class RowGroupWriter:
+    """Appends tables to an open Parquet file, one row group per :data:`ROW_GROUP_ROWS` rows or
+    per ``max_bytes`` of buffered data, whichever comes first (so memory stays bounded).
+
+    Row groups of at most :data:`ROW_GROUP_ROWS` rows come out byte-identical to
+    :func:`write_table` of the concatenated table.
+    """
+
+    def __init__(self, writer: pq.ParquetWriter, max_bytes: int) -> None:
+        self._writer, self._max_bytes = writer, max_bytes
+        self._buffer: list[pa.Table] = []
+        self.num_rows = 0
+
+    def write(self, table: pa.Table) -> None:
+        self._buffer.append(table)
+        self.num_rows += table.num_rows
+        rows = sum(t.num_rows for t in self._buffer)
+        if rows >= ROW_GROUP_ROWS or sum(t.nbytes for t in self._buffer) >= self._max_bytes:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self._buffer:
+            return
+        table = pa.concat_tables(self._buffer).combine_chunks()
+        self._buffer = []
+        n = table.num_rows
+        full = n if n <= ROW_GROUP_ROWS else n - n % ROW_GROUP_ROWS
+        self._writer.write_table(table.slice(0, full), row_group_size=ROW_GROUP_ROWS)
+        if full < table.num_rows:  # keep the tail for the next group (same cuts as write_table)
+            self._buffer = [table.slice(full)]
+
+
+@contextlib.contextmanager
+def open_table(
+    path: str | Path,
+    schema: pa.Schema,
+    schema_name: str,
+    version: int,
+    extra: dict[str, Any],
+    max_bytes: int = 32 << 20,
+) -> Iterator[RowGroupWriter]:
+    """Stream tables of ``schema`` into ``path`` (atomically: the file appears complete or not at
+    all), with the metadata of :func:`write_table`."""
+    with atomic_path(path) as tmp:
+        schema = _with_metadata(schema, schema_name, version, extra)
+        with pq.ParquetWriter(
+            tmp, schema, compression=COMPRESSION, write_statistics=False
+        ) as writer:
+            rows = RowGroupWriter(writer, max_bytes)
+            yield rows
+            rows.flush()
 
 
 def read_table(

@@ -69,10 +69,12 @@ from __future__ import annotations
 import json
 import math
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import NamedTuple
 
 import cv2
+import ijson
 import numpy as np
 from tqdm import tqdm
 
@@ -87,13 +89,19 @@ __all__ = [
     "P3D_CLASSES",
     "CropWindow",
     "Pascal3DEntry",
+    "Pascal3DSample",
+    "Pascal3DScan",
     "c3dpo_box_visibility",
+    "check_3d_frame",
     "crop_image",
     "crop_window",
+    "frame_offsets",
+    "pascal3d_chunks",
     "pascal3d_records",
     "plane_visibility",
     "read_entries",
     "resolve_image_path",
+    "scan_pascal3d",
     "segmentation_from_keypoints",
 ]
 
@@ -167,116 +175,179 @@ def _array(entry: dict, field: str, shape: tuple[int, ...], where: str, mask: bo
     return arr.astype(np.float64)
 
 
-def _load_json(path: Path) -> list:
+def _top_level(path: Path) -> bytes:
+    """The first non-blank byte of ``path`` (``b""`` when empty)."""
+    with path.open("rb") as fh:
+        while chunk := fh.read(4096):
+            stripped = chunk.lstrip(b" \t\r\n\xef\xbb\xbf")
+            if stripped:
+                return stripped[:1]
+    return b""
+
+
+def _json_error(path: Path, exc: Exception) -> DataError:
+    """One line for a file that is not valid JSON; line and column from :mod:`json` for files
+    small enough to re-read (the streaming parser gives no position)."""
+    if path.stat().st_size <= 64 << 20:
+        try:
+            json.loads(path.read_bytes())
+        except json.JSONDecodeError as err:
+            return DataError(
+                f"{path}: not valid JSON (line {err.lineno}, column {err.colno}: {err.msg})"
+            )
+        except UnicodeDecodeError:
+            return DataError(f"{path}: not valid JSON (not UTF-8 text)")
+    return DataError(f"{path}: not valid JSON ({str(exc).splitlines()[0][:120]})")
+
+
+def _stream_json(path: Path) -> Iterator[object]:
+    """The entries of C3DPO's JSON one by one (``ijson``: the file is never held in memory)."""
     try:
-        text = path.read_bytes()
+        first = _top_level(path)
     except FileNotFoundError:
         raise DataError(f"{path}: no such file (expected C3DPO's pascal3d_*.json)") from None
     except OSError as exc:
         raise DataError(f"{path}: cannot read ({exc.strerror})") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise DataError(
-            f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})"
-        ) from None
-    except UnicodeDecodeError:
-        raise DataError(f"{path}: not valid JSON (not UTF-8 text)") from None
-    if isinstance(data, dict) and "data" in data:
-        data = data["data"]
-    if not isinstance(data, list):
+    if first not in (b"[", b"{"):
+        if not first:
+            raise DataError(f"{path}: empty file (expected C3DPO's pascal3d_*.json)")
+        try:  # a scalar (small) or not JSON at all (fails at the first byte)
+            value = json.loads(path.read_bytes())
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise _json_error(path, exc) from None
         raise DataError(
             f'{path}: expected {{"dataset": ..., "data": [entries]}} or a list of entries, '
-            f"got {_describe(data)}"
+            f"got {_describe(value)}"
         )
-    return data
+    prefix = "item" if first == b"[" else "data.item"
+    count = 0
+    try:
+        with path.open("rb") as fh:
+            for entry in ijson.items(fh, prefix, use_float=True):
+                count += 1
+                yield entry
+    except (ijson.JSONError, UnicodeDecodeError, ValueError) as exc:
+        raise _json_error(path, exc) from None
+    if count == 0 and first == b"{":
+        _check_data_field(path)
+
+
+def _check_data_field(path: Path) -> None:
+    """After no entry came out of ``{...}``: say whether ``data`` is missing or not a list."""
+    with path.open("rb") as fh:
+        for prefix, event, value in ijson.parse(fh, use_float=True):
+            if prefix == "data" and event != "map_key":
+                if event == "start_array":
+                    return  # an empty list: the caller says "no entries"
+                raise DataError(
+                    f"{path}: field data: expected a list of entries, got "
+                    f"{_describe(value) if event not in ('start_map',) else 'an object'}"
+                )
+    raise DataError(
+        f'{path}: expected {{"dataset": ..., "data": [entries]}} or a list of entries, '
+        "got an object without data"
+    )
+
+
+def _validate_entry(entry: object, i: int, path: Path, n_global: int | None) -> Pascal3DEntry:
+    """One entry's fields, checked (global arrays over the file's ``G`` keypoints)."""
+    where = f"{path}: entry {i}"
+    if not isinstance(entry, dict):
+        raise DataError(
+            f"{where}: expected an object with kp_loc, kp_vis, ..., got {_describe(entry)}"
+        )
+    if n_global is None:
+        cm = entry.get("class_mask")
+        n_global = len(cm) if isinstance(cm, list) and cm else 124
+    g = n_global
+    kp_loc = _array(entry, "kp_loc", (2, g), where, mask=False).T
+    kp_vis = _array(entry, "kp_vis", (g,), where, mask=True)
+    kp_loc_3d = _array(entry, "kp_loc_3d", (3, g), where, mask=False).T
+    class_mask = _array(entry, "class_mask", (g,), where, mask=True)
+    kp_defined = _array(entry, "kp_defined", (g,), where, mask=True)
+    info = entry.get("p3d_info")
+    if not isinstance(info, dict):
+        raise DataError(f"{where}: missing field p3d_info (an object with p3d_class, bbox)")
+    category = info.get("p3d_class")
+    if not isinstance(category, str) or not category:
+        raise DataError(
+            f"{where}: field p3d_info.p3d_class: expected a class name, got {category!r}"
+        )
+    bbox = _array(info, "bbox", (4,), f"{where}: p3d_info", mask=False)
+    if not (np.all(np.isfinite(bbox)) and bbox[2] > 0 and bbox[3] > 0):
+        raise DataError(
+            f"{where}: field p3d_info.bbox: expected [x, y, w, h] with w, h > 0, "
+            f"got {bbox.tolist()}"
+        )
+    image = next((entry[f] for f in PATH_FIELDS if f in entry), None)
+    if not isinstance(image, str) or not image:
+        raise DataError(
+            f"{where}: missing field image_path (or file_name): expected the "
+            f"image path relative to the image root, got {image!r}"
+        )
+    both = class_mask & kp_defined
+    if not (np.all(np.isfinite(kp_loc[both])) and np.all(np.isfinite(kp_loc_3d[both]))):
+        raise DataError(
+            f"{where}: field kp_loc/kp_loc_3d: expected finite values for the "
+            "defined keypoints of the class"
+        )
+    return Pascal3DEntry(
+        i, category, image, kp_loc, kp_vis, kp_loc_3d, class_mask, kp_defined, bbox
+    )
 
 
 def read_entries(path: str | Path) -> list[Pascal3DEntry]:
-    """Read and validate every entry of a C3DPO PASCAL3D+ JSON file (``G`` from entry 0)."""
+    """Read and validate every entry of a C3DPO PASCAL3D+ JSON file (``G`` from entry 0).
+
+    Holds every entry's global arrays: for a whole split use :func:`scan_pascal3d`."""
     path = Path(path)
-    data = _load_json(path)
     entries: list[Pascal3DEntry] = []
-    n_global: int | None = None
-    for i, entry in enumerate(data):
-        where = f"{path}: entry {i}"
-        if not isinstance(entry, dict):
-            raise DataError(
-                f"{where}: expected an object with kp_loc, kp_vis, ..., got {_describe(entry)}"
-            )
-        if n_global is None:
-            cm = entry.get("class_mask")
-            n_global = len(cm) if isinstance(cm, list) and cm else 124
-        g = n_global
-        kp_loc = _array(entry, "kp_loc", (2, g), where, mask=False).T
-        kp_vis = _array(entry, "kp_vis", (g,), where, mask=True)
-        kp_loc_3d = _array(entry, "kp_loc_3d", (3, g), where, mask=False).T
-        class_mask = _array(entry, "class_mask", (g,), where, mask=True)
-        kp_defined = _array(entry, "kp_defined", (g,), where, mask=True)
-        info = entry.get("p3d_info")
-        if not isinstance(info, dict):
-            raise DataError(f"{where}: missing field p3d_info (an object with p3d_class, bbox)")
-        category = info.get("p3d_class")
-        if not isinstance(category, str) or not category:
-            raise DataError(
-                f"{where}: field p3d_info.p3d_class: expected a class name, got {category!r}"
-            )
-        bbox = _array(info, "bbox", (4,), f"{where}: p3d_info", mask=False)
-        if not (np.all(np.isfinite(bbox)) and bbox[2] > 0 and bbox[3] > 0):
-            raise DataError(
-                f"{where}: field p3d_info.bbox: expected [x, y, w, h] with w, h > 0, "
-                f"got {bbox.tolist()}"
-            )
-        image = next((entry[f] for f in PATH_FIELDS if f in entry), None)
-        if not isinstance(image, str) or not image:
-            raise DataError(
-                f"{where}: missing field image_path (or file_name): expected the "
-                f"image path relative to the image root, got {image!r}"
-            )
-        both = class_mask & kp_defined
-        if not (np.all(np.isfinite(kp_loc[both])) and np.all(np.isfinite(kp_loc_3d[both]))):
-            raise DataError(
-                f"{where}: field kp_loc/kp_loc_3d: expected finite values for the "
-                "defined keypoints of the class"
-            )
-        entries.append(
-            Pascal3DEntry(
-                i, category, image, kp_loc, kp_vis, kp_loc_3d, class_mask, kp_defined, bbox
-            )
-        )
+    for i, raw in enumerate(_stream_json(path)):
+        entries.append(_validate_entry(raw, i, path, len(entries[0].kp_vis) if entries else None))
     return entries
 
 
-def _class_indices(
-    entries: list[Pascal3DEntry], hulls: HullSet, path: Path
-) -> dict[str, np.ndarray]:
-    """``{class: (k_z,) global indices}`` from the class masks, checked against ``hulls``."""
-    indices: dict[str, np.ndarray] = {}
-    first: dict[str, int] = {}
-    for e in entries:
-        if e.category not in hulls.categories:
-            if e.category in P3D_CLASSES:
-                continue  # a PASCAL3D+ class left out of this run (data.categories)
+def _spans(idx: np.ndarray) -> str:
+    """``[13, 14, 15, 20]`` -> ``"13-15, 20"`` (indices into the 124-vector)."""
+    parts, start = [], None
+    for i, v in enumerate(idx.tolist()):
+        if start is None:
+            start = v
+        if i + 1 == len(idx) or idx[i + 1] != v + 1:
+            parts.append(f"{start}" if start == v else f"{start}-{v}")
+            start = None
+    return ", ".join(parts) or "none"
+
+
+def _class_index(
+    e: Pascal3DEntry, hulls: HullSet, path: Path, indices: dict, first: dict
+) -> np.ndarray | None:
+    """The entry's class keypoint indices (checked against ``hulls`` and the class's first
+    entry), or None for a PASCAL3D+ class that the run leaves out."""
+    if e.category not in hulls.categories:
+        if e.category in P3D_CLASSES:
+            return None  # a PASCAL3D+ class left out of this run (data.categories)
+        raise DataError(
+            f"{path}: entry {e.index}: field p3d_info.p3d_class: unknown class "
+            f"{e.category!r}; expected a PASCAL3D+ class or a class of hull set "
+            f"{hulls.name!r} ({', '.join(dict.fromkeys(P3D_CLASSES + hulls.category_names))})"
+        )
+    idx = np.flatnonzero(e.class_mask)
+    if e.category not in indices:
+        k_z = hulls[e.category].num_keypoints
+        if len(idx) != k_z:
             raise DataError(
-                f"{path}: entry {e.index}: field p3d_info.p3d_class: unknown class "
-                f"{e.category!r}; expected a PASCAL3D+ class or a class of hull set "
-                f"{hulls.name!r} ({', '.join(dict.fromkeys(P3D_CLASSES + hulls.category_names))})"
+                f"{path}: entry {e.index}: field class_mask: class {e.category} has "
+                f"{len(idx)} keypoints in the file but {k_z} in hull set {hulls.name!r}"
             )
-        idx = np.flatnonzero(e.class_mask)
-        if e.category not in indices:
-            k_z = hulls[e.category].num_keypoints
-            if len(idx) != k_z:
-                raise DataError(
-                    f"{path}: entry {e.index}: field class_mask: class {e.category} has "
-                    f"{len(idx)} keypoints in the file but {k_z} in hull set {hulls.name!r}"
-                )
-            indices[e.category], first[e.category] = idx, e.index
-        elif not np.array_equal(idx, indices[e.category]):
-            raise DataError(
-                f"{path}: entry {e.index}: field class_mask: differs from entry "
-                f"{first[e.category]} of the same class {e.category}"
-            )
-    return indices
+        indices[e.category], first[e.category] = idx, e.index
+    elif not np.array_equal(idx, indices[e.category]):
+        raise DataError(
+            f"{path}: entry {e.index}: field class_mask: expected class {e.category}'s "
+            f"keypoints {_spans(indices[e.category])} (as in entry {first[e.category]}), got "
+            f"{_spans(idx)}"
+        )
+    return indices[e.category]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -460,15 +531,11 @@ def segmentation_from_keypoints(
 # Records
 
 
-def _check_arguments(image_size: int, bbox_enlarge: float, missing_images: str) -> None:
+def _check_arguments(image_size: int, bbox_enlarge: float) -> None:
     if not isinstance(image_size, int) or image_size < 1:
         raise UserError(f"data.image_size: expected a positive integer, got {image_size!r}")
     if not bbox_enlarge >= 1.0:
         raise UserError(f"data.pascal3d.bbox_enlarge: expected a value >= 1, got {bbox_enlarge}")
-    if missing_images not in ("stop", "skip"):
-        raise UserError(
-            f"data.pascal3d.missing_images: expected 'stop' or 'skip', got {missing_images!r}"
-        )
 
 
 def _listing(missing: list[tuple[int, str]]) -> str:
@@ -476,20 +543,211 @@ def _listing(missing: list[tuple[int, str]]) -> str:
     return shown + (", ..." if len(missing) > MISSING_LISTED else "")
 
 
-def _warn_zero_hidden(path: Path, entries: list[Pascal3DEntry], indices: dict) -> None:
+class Pascal3DSample(NamedTuple):
+    """An entry of the run reduced to its class's ``k_z`` keypoints (hull order)."""
+
+    index: int  # position in the file's entry list
+    category: str
+    image: Path  # resolved image file
+    rel: str  # image path as written in the file
+    kp_loc: np.ndarray  # (k_z, 2) float64 pixels
+    kp_vis: np.ndarray  # (k_z,) bool
+    kp_loc_3d: np.ndarray  # (k_z, 3) float64
+    kp_defined: np.ndarray  # (k_z,) bool
+    bbox: np.ndarray  # (4,) float64 x, y, w, h
+
+
+class Pascal3DScan(NamedTuple):
+    """A validated JSON file: its samples by class (hull order), before any image is read."""
+
+    path: Path
+    split: str
+    samples: dict[str, list[Pascal3DSample]]
+    n_entries: int  # entries in the file, of every class
+
+    @property
+    def num_samples(self) -> int:
+        return sum(len(v) for v in self.samples.values())
+
+
+def scan_pascal3d(
+    hulls: HullSet,
+    json_path: str | Path,
+    image_root: str | Path,
+    split: str,
+    missing_images: str = "stop",
+) -> Pascal3DScan:
+    """Stream and validate a C3DPO JSON file, resolve its image paths, check the 3D frame.
+
+    Reads no image (only whether each file exists), and holds only the run's classes'
+    keypoints per entry (a few hundred bytes), so a whole split is scanned in little memory.
+    Errors are one line (:class:`DataError`); an empty file or one without an entry of the
+    run's classes is an error.
+    """
+    if missing_images not in ("stop", "skip"):
+        raise UserError(
+            f"data.pascal3d.missing_images: expected 'stop' or 'skip', got {missing_images!r}"
+        )
+    json_path = Path(json_path)
+    root = Path(image_root)
+    if not root.is_dir():
+        raise DataError(f"{root}: image root is not a directory (data.pascal3d.image_root)")
+    root = root.resolve()
+    indices: dict[str, np.ndarray] = {}
+    first: dict[str, int] = {}
+    kept: list[Pascal3DSample] = []
+    missing: list[tuple[int, str]] = []
+    n_entries, n_global = 0, None
+    for i, raw in enumerate(_stream_json(json_path)):
+        entry = _validate_entry(raw, i, json_path, n_global)
+        n_entries, n_global = i + 1, len(entry.kp_vis)
+        idx = _class_index(entry, hulls, json_path, indices, first)
+        if idx is None:
+            continue
+        image = resolve_image_path(root, entry.image, f"{json_path}: entry {i}")
+        if not image.is_file():
+            missing.append((i, entry.image))
+            if missing_images == "skip":
+                continue
+        kept.append(
+            Pascal3DSample(
+                i,
+                entry.category,
+                image,
+                entry.image,
+                entry.kp_loc[idx],
+                entry.kp_vis[idx],
+                entry.kp_loc_3d[idx],
+                entry.kp_defined[idx],
+                entry.bbox,
+            )
+        )
+    if n_entries == 0:
+        raise DataError(f"{json_path}: no entries (expected C3DPO's PASCAL3D+ entries)")
+    n_run = len(kept) + (len(missing) if missing_images == "skip" else 0)
+    if n_run == 0:
+        raise DataError(
+            f"{json_path}: none of its {n_entries} entries is of the run's classes "
+            f"({', '.join(hulls.category_names)}); expected at least one"
+        )
+    if missing and missing_images == "stop":
+        raise DataError(
+            f"{json_path}: {len(missing)} of {n_run} images missing under {root}: "
+            f"{_listing(missing)}; missing_images='skip' (data.pascal3d.missing_images) "
+            "leaves them out"
+        )
+    if missing:
+        tqdm.write(
+            f"pascal3d {split}: skipped {len(missing)} of {n_run} entries whose image is "
+            f"missing under {root}: {_listing(missing)}",
+            file=sys.stderr,
+        )
+        if not kept:
+            raise DataError(f"{json_path}: every image of the run's classes is missing")
+    _warn_zero_hidden(json_path, kept)
+    check_3d_frame(json_path, kept)
+    samples = {c: [s for s in kept if s.category == c] for c in hulls.category_names}
+    return Pascal3DScan(json_path, split, {c: v for c, v in samples.items() if v}, n_entries)
+
+
+FRAME_TOLERANCE = 0.1  # median x-y offset of kp_loc_3d from kp_loc, as a share of the box side
+
+
+def frame_offsets(samples: list[Pascal3DSample]) -> np.ndarray:
+    """Per sample, the median over its visible defined keypoints of ``|kp_loc_3d[:2] - kp_loc|``
+    divided by the longer bbox side (NaN without such keypoints)."""
+    out = np.full(len(samples), np.nan)
+    for row, s in enumerate(samples):
+        use = s.kp_vis & s.kp_defined
+        if use.any():
+            offset = np.linalg.norm(s.kp_loc_3d[use, :2] - s.kp_loc[use], axis=1)
+            out[row] = np.median(offset) / max(s.bbox[2], s.bbox[3])
+    return out
+
+
+def check_3d_frame(path: Path, samples: list[Pascal3DSample]) -> None:
+    """Refuse a file whose ``kp_loc_3d`` x-y are not in ``kp_loc``'s pixel frame.
+
+    C3DPO's evaluation (and ours) compares lifted 3D keypoints, whose x-y are the 2D keypoints,
+    with ``kp_loc_3d``; this only measures shape when both share one frame. The test is on the
+    median over the file of :func:`frame_offsets`, against :data:`FRAME_TOLERANCE` = 10 % of the
+    box: annotation noise between the 2D clicks and the projected CAD keypoints is a few
+    percent of the object, while another frame (normalised, centred, another scale) puts most
+    keypoints a large share of the box away (docs/pascal3d.md, "3D frame").
+    """
+    offsets = frame_offsets(samples)
+    if np.isnan(offsets).all():
+        return
+    median = float(np.nanmedian(offsets))
+    if median > FRAME_TOLERANCE:
+        worst = int(np.nanargmax(offsets))
+        raise DataError(
+            f"{path}: field kp_loc_3d: its x-y lie a median {median:.0%} of the box side away "
+            f"from kp_loc over {int(np.isfinite(offsets).sum())} entries (entry "
+            f"{samples[worst].index}: {offsets[worst]:.0%}); expected them in kp_loc's pixel "
+            f"frame (within {FRAME_TOLERANCE:.0%}), as C3DPO's evaluation assumes"
+        )
+
+
+def _warn_zero_hidden(path: Path, samples: list[Pascal3DSample]) -> None:
     """One warning line when hidden keypoints' kp_loc look like placeholders (0, 0)."""
     hidden = zero = 0
-    for e in entries:
-        idx = indices[e.category]
-        h = e.kp_defined[idx] & ~e.kp_vis[idx]
+    for s in samples:
+        h = s.kp_defined & ~s.kp_vis
         hidden += int(h.sum())
-        zero += int((h & (e.kp_loc[idx] == 0).all(1)).sum())
+        zero += int((h & (s.kp_loc == 0).all(1)).sum())
     if hidden and zero * 2 > hidden:
         tqdm.write(
             f"warning: {path}: {zero} of {hidden} defined keypoints marked invisible have kp_loc "
             "(0, 0); their 2D targets and plane outlines are then placeholders",
             file=sys.stderr,
         )
+
+
+CHUNK = 64  # samples converted (and held as images) at a time
+
+
+def pascal3d_chunks(
+    hulls: HullSet,
+    scan: Pascal3DScan,
+    image_size: int,
+    bbox_enlarge: float = 1.1,
+    labeled_fraction: float | None = None,
+    seed: int = 0,
+    progress: bool = True,
+    chunk: int = CHUNK,
+) -> Iterator[CategoryRecords]:
+    """Convert a scanned file's samples into prepared records, ``chunk`` samples at a time.
+
+    Yields :class:`CategoryRecords` of at most ``chunk`` samples, class by class in the hull
+    set's order: images ``(n, S, S, 3)``, keypoints_2d ``(n, k_z, 2)`` and keypoints_3d
+    ``(n, k_z, 3)`` in network pixels, visibility / defined ``(n, k_z)``, segmentation
+    ``(n, S, S)``, pixel_scale ``(n,)``. The labeled subset is drawn per class over its samples
+    (:func:`choose_labeled`); ``labeled_fraction`` None: all labeled (test split). The progress
+    bar is closed before an error propagates.
+    """
+    _check_arguments(image_size, bbox_enlarge)
+    total = scan.num_samples
+    with tqdm(total=total, desc=f"pascal3d {scan.split}", disable=not progress) as bar:
+        for category, samples in scan.samples.items():
+            n = len(samples)
+            labeled = (
+                choose_labeled(n, labeled_fraction, seed, category)
+                if labeled_fraction is not None
+                else np.ones(n, dtype=bool)
+            )
+            for start in range(0, n, chunk):
+                part = samples[start : start + chunk]
+                yield _class_records(
+                    hulls,
+                    category,
+                    part,
+                    labeled[start : start + chunk],
+                    scan,
+                    image_size,
+                    bbox_enlarge,
+                    bar,
+                )
 
 
 def pascal3d_records(
@@ -504,103 +762,36 @@ def pascal3d_records(
     seed: int = 0,
     progress: bool = True,
 ) -> list[CategoryRecords]:
-    """Convert one C3DPO PASCAL3D+ JSON file and its images into prepared records.
-
-    Args:
-        hulls: the hull set of the run; entries of PASCAL3D+ classes it lacks are left out.
-        json_path: ``pascal3d_train.json`` (train split) or ``pascal3d_val.json`` (test split).
-        image_root: directory the entries' image paths are relative to.
-        split: ``"train"`` or ``"test"`` (sample ids ``{split}/{class}/{entry index:06d}``).
-        image_size: network image side in pixels.
-        bbox_enlarge: crop side / longer bbox side; also C3DPO's visibility box (module doc).
-        missing_images: ``"stop"`` (raise) or ``"skip"`` (leave out, report on stderr).
-        labeled_fraction: share of each class's samples with labels (:func:`choose_labeled`,
-            over the class's kept entries in file order); None: all labeled (test split).
-        seed: labeled-subset seed.
-        progress: show a progress bar.
-
-    Returns:
-        one :class:`CategoryRecords` per class with samples, in the hull set's class order:
-        images ``(n, S, S, 3)``, keypoints_2d ``(n, k_z, 2)`` and keypoints_3d ``(n, k_z, 3)``
-        in network pixels, visibility / defined ``(n, k_z)``, segmentation ``(n, S, S)``,
-        pixel_scale ``(n,)``.
-    """
-    _check_arguments(image_size, bbox_enlarge, missing_images)
-    json_path = Path(json_path)
-    root = Path(image_root)
-    if not root.is_dir():
-        raise DataError(f"{root}: image root is not a directory (data.pascal3d.image_root)")
-    root = root.resolve()
-    entries = read_entries(json_path)
-    indices = _class_indices(entries, hulls, json_path)
-    entries = [e for e in entries if e.category in indices]
-
-    paths: dict[int, Path] = {}
-    missing: list[tuple[int, str]] = []
-    for e in entries:
-        p = resolve_image_path(root, e.image, f"{json_path}: entry {e.index}")
-        if p.is_file():
-            paths[e.index] = p
-        else:
-            missing.append((e.index, e.image))
-    if missing and missing_images == "stop":
-        raise DataError(
-            f"{json_path}: {len(missing)} of {len(entries)} images missing under {root}: "
-            f"{_listing(missing)}; missing_images='skip' (data.pascal3d.missing_images) "
-            "leaves them out"
-        )
-    if missing:
-        tqdm.write(
-            f"pascal3d {split}: skipped {len(missing)} of {len(entries)} entries whose image is "
-            f"missing under {root}: {_listing(missing)}",
-            file=sys.stderr,
-        )
-        entries = [e for e in entries if e.index in paths]
-    _warn_zero_hidden(json_path, entries, indices)
-
-    by_class = {c: [e for e in entries if e.category == c] for c in hulls.category_names}
-    bar = tqdm(total=len(entries), desc=f"pascal3d {split}", disable=not progress)
-    records = []
-    for category, group in by_class.items():
-        if not group:
-            continue
-        records.append(
-            _class_records(
-                hulls,
-                category,
-                group,
-                indices[category],
-                paths,
-                split,
-                image_size,
-                bbox_enlarge,
-                labeled_fraction,
-                seed,
-                json_path,
-                bar,
-            )
-        )
-    bar.close()
-    return records
+    """One file converted whole: :func:`scan_pascal3d` then :func:`pascal3d_chunks`, one
+    :class:`CategoryRecords` per class (for notebooks and tests; ``prepare`` streams)."""
+    _check_arguments(image_size, bbox_enlarge)
+    scan = scan_pascal3d(hulls, json_path, image_root, split, missing_images)
+    chunks = pascal3d_chunks(
+        hulls,
+        scan,
+        image_size,
+        bbox_enlarge,
+        labeled_fraction,
+        seed,
+        progress,
+        chunk=max(1, scan.num_samples),
+    )
+    return list(chunks)
 
 
 def _class_records(
     hulls: HullSet,
     category: str,
-    group: list[Pascal3DEntry],
-    idx: np.ndarray,
-    paths: dict[int, Path],
-    split: str,
+    samples: list[Pascal3DSample],
+    labeled: np.ndarray,
+    scan: Pascal3DScan,
     size: int,
     enlarge: float,
-    labeled_fraction: float | None,
-    seed: int,
-    json_path: Path,
     bar: tqdm,
 ) -> CategoryRecords:
     cat = hulls[category]
     offset = hulls.class_offset(category)
-    n, k = len(group), cat.num_keypoints
+    n, k = len(samples), cat.num_keypoints
     images = np.empty((n, size, size, 3), np.uint8)
     kp2 = np.zeros((n, k, 2), np.float32)
     kp3 = np.zeros((n, k, 3), np.float32)
@@ -608,19 +799,18 @@ def _class_records(
     dfn = np.zeros((n, k), bool)
     seg = np.empty((n, size, size), np.uint8)
     scale = np.empty(n, np.float32)
-    for row, e in enumerate(group):
-        where = f"{json_path}: entry {e.index}"
-        source = _read_image(paths[e.index], where, e.image)
-        window = crop_window(e.bbox, enlarge, size)
+    for row, s in enumerate(samples):
+        source = _read_image(s.image, f"{scan.path}: entry {s.index}", s.rel)
+        window = crop_window(s.bbox, enlarge, size)
         images[row] = crop_image(source, window)
-        defined = e.kp_defined[idx]
-        src2 = e.kp_loc[idx]
+        defined = s.kp_defined
+        src2 = s.kp_loc
         net2 = window.to_network(src2)
         net3 = np.concatenate(
-            [window.to_network(e.kp_loc_3d[idx, :2]), e.kp_loc_3d[idx, 2:] / window.scale], axis=1
+            [window.to_network(s.kp_loc_3d[:, :2]), s.kp_loc_3d[:, 2:] / window.scale], axis=1
         )
         height, width = source.shape[:2]
-        in_box = c3dpo_box_visibility(src2, e.bbox, enlarge)
+        in_box = c3dpo_box_visibility(src2, s.bbox, enlarge)
         in_crop = np.all((net2 >= -0.5) & (net2 < size - 0.5), axis=1)
         in_image = (
             (src2[:, 0] >= -0.5)
@@ -628,7 +818,7 @@ def _class_records(
             & (src2[:, 1] >= -0.5)
             & (src2[:, 1] < height - 0.5)
         )
-        visible = e.kp_vis[idx] & defined & in_box
+        visible = s.kp_vis & defined & in_box
         truncated = defined & ~(in_box & in_crop & in_image)
         seen = visible & ~truncated
         net2 = np.where(defined[:, None], net2, 0.0)
@@ -639,15 +829,10 @@ def _class_records(
         kp3[row] = np.where(defined[:, None], net3, 0.0)
         vis[row], dfn[row], scale[row] = visible, defined, window.scale
         bar.update()
-    labeled = (
-        choose_labeled(n, labeled_fraction, seed, category)
-        if labeled_fraction is not None
-        else np.ones(n, dtype=bool)
-    )
     return CategoryRecords(
-        sample_ids=[f"{split}/{category}/{e.index:06d}" for e in group],
+        sample_ids=[f"{scan.split}/{category}/{s.index:06d}" for s in samples],
         category=category,
-        split=split,
+        split=scan.split,
         is_labeled=labeled,
         images=images,
         keypoints_2d=kp2,

@@ -29,13 +29,14 @@ training, checking the metadata against the hull set in use.
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Iterable
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 import pyarrow as pa
 
-from pipeline.data.parquet import read_table, write_table
+from pipeline.data.parquet import open_table, read_table
 from pipeline.data.png import decode_png, encode_png
 from pipeline.errors import DataError
 from pipeline.hulls import HullSet, dump_hulls
@@ -100,8 +101,15 @@ def records_to_table(records: list[CategoryRecords]) -> pa.Table:
 
 
 def write_prepared(
-    path: str | Path, records: list[CategoryRecords], hulls: HullSet, image_size: int, source: str
-) -> None:
+    path: str | Path,
+    records: Iterable[CategoryRecords],
+    hulls: HullSet,
+    image_size: int,
+    source: str,
+) -> int:
+    """Write ``records`` (any iterable, e.g. a generator of chunks) to ``path``, streaming: rows
+    are PNG-encoded chunk by chunk and written in row groups, so memory does not grow with the
+    number of samples. Returns the row count; zero rows is an error (nothing is written)."""
     extra = {
         "hulls": hulls.name,
         "hulls_digest": hulls_digest(hulls),
@@ -109,7 +117,12 @@ def write_prepared(
         "categories": list(hulls.category_names),
         "source": source,
     }
-    write_table(path, records_to_table(records), SCHEMA_NAME, SCHEMA_VERSION, extra)
+    with open_table(path, SCHEMA, SCHEMA_NAME, SCHEMA_VERSION, extra) as writer:
+        for chunk in records:
+            writer.write(records_to_table([chunk]))
+        if writer.num_rows == 0:
+            raise DataError(f"{path}: no samples to write (expected at least one)")
+    return writer.num_rows
 
 
 class PreparedData(NamedTuple):
@@ -162,6 +175,8 @@ def load_prepared(path: str | Path, hulls: HullSet) -> PreparedData:
         )
     size = int(extra["image_size"])
     n, k = table.num_rows, hulls.num_keypoints
+    if n == 0:
+        raise DataError(f"{path}: no samples (expected at least one row; re-run prepare)")
     cols = table.to_pydict()
     kp2 = np.zeros((n, k, 2), np.float32)
     kp3 = np.zeros((n, k, 3), np.float32)

@@ -27,28 +27,40 @@ def synthetic_records(
     own seeded stream, so adding a category does not change the others.
     """
     records = []
-    for category in tqdm(hulls.category_names, desc=f"generate {split}", disable=not progress):
-        rng = category_rng(seed, "synthetic", split, category)
-        s = generate(hulls, category, n_per_category, rng, config)
-        n = n_per_category
-        labeled = (
-            choose_labeled(n, labeled_fraction, seed, category)
-            if labeled_fraction is not None
-            else np.ones(n, dtype=bool)
-        )
-        records.append(
-            CategoryRecords(
-                sample_ids=[f"{split}/{category}/{i:05d}" for i in range(n)],
-                category=category,
-                split=split,
-                is_labeled=labeled,
-                images=s.images,
-                keypoints_2d=s.keypoints_2d,
-                visibility=s.visibility,
-                defined=np.ones(s.visibility.shape, dtype=bool),
-                keypoints_3d=s.keypoints_3d,
-                segmentation=s.segmentation,
-                pixel_scale=np.ones(n, dtype=np.float32),
+    with tqdm(hulls.category_names, desc=f"generate {split}", disable=not progress) as bar:
+        for category in bar:
+            records.append(
+                _category(hulls, category, split, n_per_category, seed, config, labeled_fraction)
             )
-        )
     return records
+
+
+def _category(
+    hulls: HullSet,
+    category: str,
+    split: str,
+    n: int,
+    seed: int,
+    config: SynthConfig,
+    labeled_fraction: float | None,
+) -> CategoryRecords:
+    rng = category_rng(seed, "synthetic", split, category)
+    samples = generate(hulls, category, n, rng, config)
+    labeled = (
+        choose_labeled(n, labeled_fraction, seed, category)
+        if labeled_fraction is not None
+        else np.ones(n, dtype=bool)
+    )
+    return CategoryRecords(
+        sample_ids=[f"{split}/{category}/{i:05d}" for i in range(n)],
+        category=category,
+        split=split,
+        is_labeled=labeled,
+        images=samples.images,
+        keypoints_2d=samples.keypoints_2d,
+        visibility=samples.visibility,
+        defined=np.ones(samples.visibility.shape, dtype=bool),
+        keypoints_3d=samples.keypoints_3d,
+        segmentation=samples.segmentation,
+        pixel_scale=np.ones(n, dtype=np.float32),
+    )

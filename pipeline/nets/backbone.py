@@ -6,10 +6,10 @@ backbone are already normalised (``PPHNet`` applies the ImageNet mean / std to [
 
 * ``"compact"``: a small conv-BN-ReLU CNN for CPU training (64 x 64 input gives 16 x 16, 8 x 8 and
   4 x 4 maps with 32, 64 and 128 channels).
-* ``"resnet18"`` / ``"resnet50"``: torchvision ResNets truncated after ``layer3`` (``layer1..3``
-  give strides 4 / 8 / 16). torchvision is an optional extra (``pip install '.[vision]'``) and is
-  imported only when such a backbone is requested. ImageNet weights are read from a local file
-  (``torch.load(path, weights_only=True)``, a torchvision ``state_dict``); nothing is downloaded.
+* ``"resnet18"`` / ``"resnet50"``: :class:`pipeline.nets.resnet.ResNet` (torchvision's layout,
+  no torchvision needed) truncated after ``layer3`` (``layer1..3`` give strides 4 / 8 / 16).
+  ImageNet weights are read from a local torchvision ``state_dict`` file
+  (``torch.load(path, weights_only=True)``) and loaded strictly; nothing is downloaded.
 
 Freezing sets ``requires_grad = False`` on every parameter and keeps every BatchNorm in eval mode,
 whatever ``train()`` is called with.
@@ -21,6 +21,9 @@ from pathlib import Path
 
 import torch
 from torch import Tensor, nn
+
+from pipeline.errors import UserError
+from pipeline.nets.resnet import ResNet
 
 BACKBONES = ("compact", "resnet18", "resnet50")
 STRIDES = (4, 8, 16)
@@ -88,35 +91,57 @@ def _compact() -> Backbone:
     return Backbone(stages, [32, 64, 128])
 
 
+WEIGHT_URLS = {  # torchvision's IMAGENET1K_V1 files (state_dicts in the layout of ResNet)
+    "resnet18": "https://download.pytorch.org/models/resnet18-f37072fd.pth",
+    "resnet50": "https://download.pytorch.org/models/resnet50-0676ba61.pth",
+}
+
+
 def _resnet(name: str, weights_path: str | Path | None) -> Backbone:
-    if weights_path is not None and not Path(weights_path).is_file():
-        raise FileNotFoundError(
-            f"backbone {name!r}: ImageNet weights file {str(weights_path)!r} does not exist "
-            "(weights are never downloaded; put a torchvision state_dict there or set "
-            "backbone_weights to null for random initialisation)"
+    net = ResNet(name)
+    if weights_path is not None:
+        net.load_state_dict(load_resnet_weights(name, weights_path), strict=True)
+    stem = nn.Sequential(net.conv1, net.bn1, net.relu, net.maxpool, net.layer1)
+    return Backbone([stem, net.layer2, net.layer3], net.stage_channels[:3])
+
+
+def load_resnet_weights(name: str, path: str | Path) -> dict[str, Tensor]:
+    """The ImageNet ``state_dict`` at ``path`` for ResNet ``name``, checked key by key and shape by
+    shape against :class:`ResNet` (torchvision's layout); errors are one line naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(
+            f"model.backbone_weights: {path} does not exist; expected torchvision's ImageNet "
+            f"{name} state_dict there (download {WEIGHT_URLS[name]} to that path, "
+            "docs/pascal3d.md), or set model.backbone_weights=null to train from scratch"
         )
     try:
-        import torchvision
-    except ImportError as err:
-        raise ImportError(
-            f"backbone {name!r} needs torchvision, which is not installed; install the optional "
-            "extra (pip install '.[vision]') or use backbone 'compact'"
-        ) from err
-    net = getattr(torchvision.models, name)(weights=None)
-    if weights_path is not None:
-        state = torch.load(weights_path, map_location="cpu", weights_only=True)
-        if isinstance(state, dict) and "state_dict" in state:
-            state = state["state_dict"]
-        try:
-            net.load_state_dict(state, strict=True)
-        except RuntimeError as err:
-            raise RuntimeError(
-                f"backbone {name!r}: {str(weights_path)!r} is not a torchvision {name} "
-                f"state_dict: {err}"
-            ) from err
-    stem = nn.Sequential(net.conv1, net.bn1, net.relu, net.maxpool, net.layer1)
-    channels = {"resnet18": [64, 128, 256], "resnet50": [256, 512, 1024]}[name]
-    return Backbone([stem, net.layer2, net.layer3], channels)
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # a truncated, pickled-object or non-torch file
+        raise UserError(f"{path}: not a torch state_dict file ({type(exc).__name__})") from None
+    if isinstance(state, dict) and isinstance(state.get("state_dict"), dict):
+        state = state["state_dict"]
+    if not isinstance(state, dict):
+        raise UserError(f"{path}: expected a state_dict (a mapping of tensors), got {type(state)}")
+    expected = ResNet(name).state_dict()
+    missing = [k for k in expected if k not in state]
+    extra = [k for k in state if k not in expected]
+    if missing or extra:
+        raise UserError(
+            f"{path}: not a torchvision {name} state_dict: "
+            + (f"{len(missing)} keys missing (first {missing[0]})" if missing else "")
+            + ("; " if missing and extra else "")
+            + (f"{len(extra)} unexpected keys (first {extra[0]})" if extra else "")
+        )
+    for key, ref in expected.items():
+        value = state[key]
+        if not isinstance(value, Tensor) or tuple(value.shape) != tuple(ref.shape):
+            shape = tuple(value.shape) if isinstance(value, Tensor) else type(value).__name__
+            raise UserError(
+                f"{path}: {key}: expected shape {tuple(ref.shape)} of torchvision {name}, "
+                f"got {shape}"
+            )
+    return state
 
 
 def build_backbone(
