@@ -419,13 +419,15 @@ stages:
       - report
       - recursions
     outs:
-      - reports/galleries
       - reports/summary.md:
           cache: false
     metrics:
       - reports/summary.json:
           cache: false
     plots:
+      # image plots (`dvc plots show`): per recursion the steps of the pseudo-labelling for a
+      # fixed set of unlabeled samples, the same samples across recursions, metrics vs recursion
+      - reports/galleries
       - reports/recursions.csv:
           cache: false
           x: recursion

@@ -35,6 +35,7 @@ Outputs per image ``i`` of category ``z`` (``k_z`` local keypoints, hull order):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -380,9 +381,9 @@ def load_model(
     ckpt = load_checkpoint(path)
     config = ckpt.get("config") or {}
     data = config.get("data") or {}
-    margs_d = dict(ckpt.get("model_args") or {})
+    stored_args = dict(ckpt.get("model_args") or {})
     try:
-        margs = ModelArgs(**margs_d)
+        model_args = ModelArgs(**stored_args)
     except TypeError as exc:
         raise DataError(f"{path}: field model_args: {exc}") from None
     if hulls is None:
@@ -394,13 +395,16 @@ def load_model(
             hulls = hulls.select(list(data["categories"]))
     elif not isinstance(hulls, HullSet):
         hulls = load_hulls(hulls)
-    if hulls.num_keypoints != margs.num_keypoints or hulls.num_classes != margs.num_seg_classes:
+    counts = (model_args.num_keypoints, model_args.num_seg_classes)
+    if (hulls.num_keypoints, hulls.num_classes) != counts:
         raise DataError(
-            f"{path}: field model_args.num_keypoints: checkpoint has {margs.num_keypoints} "
-            f"keypoints / {margs.num_seg_classes} classes, hull set {hulls.name!r} has "
+            f"{path}: field model_args.num_keypoints: checkpoint has {model_args.num_keypoints} "
+            f"keypoints / {model_args.num_seg_classes} classes, hull set {hulls.name!r} has "
             f"{hulls.num_keypoints} / {hulls.num_classes}"
         )
-    net = build_model(margs)
+    # every weight is in the checkpoint: never read the ImageNet file it was trained from (it
+    # need not exist on this machine)
+    net = build_model(dataclasses.replace(model_args, backbone_weights=None))
     try:
         net.load_state_dict(ckpt["model"])
     except (KeyError, RuntimeError) as exc:
@@ -408,7 +412,7 @@ def load_model(
         raise DataError(f"{path}: field model: not loadable ({first})") from None
     net.to(torch.device(device))
     enlarge = float((data.get("pascal3d") or {}).get("bbox_enlarge", 1.1))
-    return PPHPredictor(net, hulls, margs.image_size, enlarge, device, str(path))
+    return PPHPredictor(net, hulls, model_args.image_size, enlarge, device, str(path))
 
 
 # --- Writing results: the Parquet table, one JSON and one picture per image ---------------

@@ -58,8 +58,9 @@ def command(
         unlabeled = prepared.subset(~prepared.is_labeled)
         if len(unlabeled) == 0:
             raise DataError(
-                f"{data}: field is_labeled: no unlabeled sample to pseudo-label "
-                "(data.labeled_fraction is 1?)"
+                f"{data}: field is_labeled: no unlabeled sample to pseudo-label (data."
+                "labeled_fraction is 1?); with every sample labeled only recursion 0 applies: "
+                "dvc exp run evaluate_r0 ... (docs/pascal3d.md)"
             )
         model_args = build_model_args(cfg, hulls)
         if not model_args.with_segmentation:

@@ -8,12 +8,21 @@ import cv2
 import numpy as np
 import pytest
 
+from pipeline import UNCERTAIN
 from pipeline.data.prepared import load_prepared
 from pipeline.errors import DataError
 from pipeline.hulls import load_hulls
 from pipeline.predict import load_model
+from pipeline.pseudo.io import read_filtered, read_mc
 from pipeline.pseudo.quality import direction_accuracy
-from pipeline.report.gallery import pseudo_label_gallery
+from pipeline.report.figures import class_palette
+from pipeline.report.gallery import (
+    STEPS,
+    STRIP_SAMPLES,
+    gallery_indices,
+    recursion_gallery,
+    samples_strip,
+)
 from pipeline.report.study import (
     RunSpec,
     gap_closed,
@@ -270,27 +279,59 @@ def test_run_report_without_galleries(tmp_path):
     assert report.summary_md.startswith(heading)
     assert report.test_table in report.summary_md and "| r0 | 16.00 |" in report.test_table
     assert "## mpjpe per category (test)" in report.summary_md
-    assert "Pseudo-labels of" not in report.summary_md
+    assert "Pseudo-labels step by step" not in report.summary_md
     assert report.recursions_csv.splitlines()[1].startswith("0,r0,16,8,12,")
     assert json.loads(report.summary_json) == summary_means(results)
     assert list(report.galleries) == ["recursions.png"]
     assert report.galleries["recursions.png"][:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_gallery_of_the_tiny_run(tiny_pipeline):
+HEADER = 20  # the header strip (18 px captions and the top padding) above the tiles
+
+
+def _tile(picture: np.ndarray, row: int, column: int, tile: int):
+    """Tile (row, column) of a gallery: the header strip, then 2 px padded tiles."""
+    top = HEADER + 2 + row * (tile + 2)
+    left = 2 + column * (tile + 2)
+    return picture[top : top + tile, left : left + tile]
+
+
+def test_gallery_shows_each_step_of_the_tiny_run(tiny_pipeline):
     root = tiny_pipeline.root
     hulls = load_model(root / "models/r0/model.pt").hulls
     train = load_prepared(root / "data/prepared/train.parquet", hulls)
     unlabeled = train.subset(~train.is_labeled)
-    picture = pseudo_label_gallery(hulls, unlabeled, root / "data/r1", 5, scale=2)
-    tile = unlabeled.images.shape[1] * 2  # 5 samples, 2 tiles each: 2 rows of 8
+    scale, n = 2, 5
+    picture = recursion_gallery(hulls, unlabeled, root / "data/r1", n, scale=scale)
+    tile = unlabeled.images.shape[1] * scale
     assert picture.dtype == np.uint8
-    assert picture.shape == (2 + 2 * (tile + 2), 2 + 8 * (tile + 2), 3)
+    assert picture.shape == (HEADER + 2 + n * (tile + 2), 2 + len(STEPS) * (tile + 2), 3)
+    shown = unlabeled.subset(gallery_indices(len(unlabeled), n))
+    mc = read_mc(root / "data/r1/mc", shown, hulls)
+    filtered = read_filtered(root / "data/r1/filtered", shown)
+    palette = class_palette(hulls.num_classes)
+    for j in range(n):
+        certain = np.where(mc.certain[j], mc.labels[j], UNCERTAIN).astype(np.uint8)
+        for column, labels in ((1, certain), (3, filtered.pseudo_labels[j])):
+            blend = np.where((labels > 0)[..., None],
+                             0.3 * shown.images[j] + 0.7 * palette[labels], shown.images[j])
+            expected = np.repeat(np.repeat(blend.astype(np.uint8), scale, 0), scale, 1)
+            np.testing.assert_array_equal(_tile(picture, j, column, tile), expected)
+    # the same samples in every recursion: the strip's blocks agree for the same artifacts
+    strip = samples_strip(hulls, unlabeled, {"r1": root / "data/r1", "again": root / "data/r1"},
+                          n, scale=scale)
+    rows = min(n, STRIP_SAMPLES)
+    assert strip.shape == (HEADER + 2 + rows * (tile + 2), 2 + 5 * (tile + 2), 3)
+    for j in range(rows):
+        for c in (1, 2):
+            np.testing.assert_array_equal(_tile(strip, j, c, tile), _tile(strip, j, c + 2, tile))
+        np.testing.assert_array_equal(_tile(strip, j, 1, tile), _tile(picture, j, 3, tile))
     results = {"baseline": None, "r0": _metrics(16.0, 12.0), "r1": _metrics(15.0, 11.0)}
     report = build_report(results, {"r1": {"filter": None, "search": None}}, unlabeled, hulls,
                           root / "data", "synthetic", 0.5, 5)
-    assert sorted(report.galleries) == ["r1.png", "recursions.png"]
+    assert sorted(report.galleries) == ["r1.png", "recursions.png", "samples.png"]
     decoded = cv2.imdecode(np.frombuffer(report.galleries["r1.png"], np.uint8), cv2.IMREAD_COLOR)
     tile = unlabeled.images.shape[1] * 3
-    assert decoded.shape[:2] == (2 + 2 * (tile + 2), 2 + 8 * (tile + 2))
+    assert decoded.shape[:2] == (HEADER + 2 + 5 * (tile + 2), 2 + len(STEPS) * (tile + 2))
     assert "![r1 gallery](galleries/r1.png)" in report.summary_md
+    assert "![the same samples across recursions](galleries/samples.png)" in report.summary_md

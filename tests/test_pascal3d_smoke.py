@@ -21,6 +21,7 @@ import torch
 from test_dvc_pipeline import dvc, sh, snapshot
 
 from pipeline.hulls import load_hulls
+from pipeline.nets.backbone import build_backbone
 from pph.tools.profile import command_for, hydra_value
 
 pytestmark = pytest.mark.slow
@@ -63,7 +64,7 @@ def test_frozen_resnet50_whole_dag(repo):
     assert len(metrics["test"]["mpjpe"]["per_category"]) == 12
     assert (repo / "reports/summary.md").is_file() and (repo / "reports/galleries/r1.png").is_file()
     r0, r1 = _backbone(repo / "models/r0/model.pt"), _backbone(repo / "models/r1/model.pt")
-    assert len(r0) > 300  # ResNet-50 up to layer3
+    assert len(r0) == len(build_backbone("resnet50").state_dict())  # ResNet-50 up to layer3
     assert all(torch.equal(r0[k], r1[k]) for k in r0)  # frozen: weights and BN statistics
     means = [v for k, v in r0.items() if k.endswith("running_mean")]
     assert means and all(not v.any() for v in means)  # never updated from their initial zeros

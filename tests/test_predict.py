@@ -237,3 +237,53 @@ def test_mc_certainty(tiny):
     assert res.certain is not None and res.p_value is not None
     assert res.certain[0].shape == res.segmentation[0].shape == (32, 32)
     assert res.certain[0].dtype == bool
+
+
+def test_a_checkpoint_loads_without_the_imagenet_file_it_was_trained_from(tmp_path):
+    """The checkpoint holds every weight: load_model never reads model.backbone_weights (the
+    file exists where the model was trained, not necessarily where it is used)."""
+    import dataclasses
+
+    import torch
+    from test_nets import tiny_args
+
+    from pipeline.hulls import load_hulls
+    from pipeline.nets import build_model
+    from pipeline.train.checkpoint import save_checkpoint
+
+    hulls = load_hulls("synthetic", ["car"])
+    args = tiny_args(num_keypoints=hulls.num_keypoints, num_seg_classes=hulls.num_classes,
+                     backbone="resnet18", image_size=64)
+    net = build_model(args)
+    stored = dataclasses.asdict(args) | {"backbone_weights": str(tmp_path / "gone.pth")}
+    save_checkpoint(tmp_path / "model.pt", {
+        "model_args": stored,
+        "config": {"data": {"hulls": "synthetic", "categories": ["car"]}},
+        "model": net.state_dict(),
+    })
+    model = load_model(tmp_path / "model.pt")
+    assert list(model.hulls.category_names) == ["car"]
+    loaded = model.net.state_dict()
+    assert all(torch.equal(loaded[k], v) for k, v in net.state_dict().items())
+
+
+def test_the_readme_example_on_images_pph_show_exports(tiny, tmp_path):
+    """README: `pph show --data .../test.parquet --per-category 1 --images samples/`, then
+    `pph predict samples/car-0.png --model ... --category car --out predictions/`."""
+    pipe, model, _, _ = tiny
+    show = subprocess.run(
+        pipe.argv("show", "--data", str(pipe.root / "data/prepared/test.parquet"),
+                  "--per-category", "1", "--images", "samples", "--out", "samples.png"),
+        cwd=tmp_path, env=pipe.env, capture_output=True, text=True, timeout=120,
+    )
+    assert show.returncode == 0, show.stderr
+    exported = sorted(p.name for p in (tmp_path / "samples").iterdir())
+    assert exported == sorted(f"{c}-0.png" for c in model.categories)
+    test = load_prepared(pipe.root / "data/prepared/test.parquet", model.hulls)
+    first_car = test.categories.index("car")
+    np.testing.assert_array_equal(read_image(tmp_path / "samples/car-0.png"),
+                                  test.images[first_car])  # the plain image, losslessly
+    res = _cli(pipe, tmp_path, "samples/car-0.png", "--category", "car", "--out", "predictions")
+    assert res.returncode == 0, res.stderr
+    written = sorted(p.name for p in (tmp_path / "predictions").iterdir())
+    assert any(n.endswith(".png") for n in written) and any(n.endswith(".parquet") for n in written)

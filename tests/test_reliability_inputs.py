@@ -405,7 +405,7 @@ def test_loaders_use_safe_parsers():
 
     assert issubclass(hull_io._UniqueKeyLoader, yaml.SafeLoader)
     found = []
-    for path in sorted([*(ROOT / "pipeline").rglob("*.py"), *(ROOT / "stages").rglob("*.py")]):
+    for path in sorted(p for d in ("pipeline", "pph", "stages") for p in (ROOT / d).rglob("*.py")):
         for n, line in enumerate(path.read_text().splitlines(), 1):
             for pattern, what in UNSAFE.items():
                 if re.search(pattern, line):

@@ -16,10 +16,18 @@ import numpy as np
 from pipeline.data.prepared import PreparedData
 from pipeline.errors import DataError
 from pipeline.eval import metrics
+from pipeline.eval.metrics import SOURCE_PX
 from pipeline.hulls import HullSet
 from pipeline.ops.coords import points3d_to_pixels, to_pixels
 
 METRICS = ("mpjpe", "stress", "l2_all", "l2_vis", "miou")
+UNITS = {  # every report names its units (SOURCE_PX: pipeline.eval.metrics)
+    "mpjpe": SOURCE_PX,
+    "stress": SOURCE_PX,
+    "l2_all": SOURCE_PX,
+    "l2_vis": SOURCE_PX,
+    "miou": "fraction (0-1)",
+}
 
 
 def keypoints_px(
@@ -94,6 +102,7 @@ def evaluate(
             "per_category": {c: None for c in sorted(set(data.categories))},
         }
     out["n_samples"] = len(data)
+    out["units"] = dict(UNITS)
     return out
 
 

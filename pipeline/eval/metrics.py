@@ -22,6 +22,10 @@ import numpy as np
 
 from pipeline import UNCERTAIN
 
+# Distances in every report: source-image pixels, i.e. network pixels times the sample's
+# pixel_scale (as C3DPO reports them on PASCAL3D+; pixel_scale is 1 on the synthetic data).
+SOURCE_PX = "source-image pixels"
+
 _STRESS_CHUNK = 64  # samples per vectorised chunk: (chunk, K, K, 3) floats
 
 

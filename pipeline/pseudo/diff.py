@@ -135,25 +135,25 @@ def _check_table(table: pa.Table, schema: pa.Schema, where: str) -> pa.Table:
 
 def _rows(version: LabelsVersion) -> _Rows:
     name = version.name
-    ft = _check_table(version.filtered, FILTERED_SCHEMA, f"{name}: filtered")
-    tt = _check_table(version.targets, TARGETS_SCHEMA, f"{name}: targets")
-    ids = np.asarray(ft.column("sample_id").to_pylist(), dtype=str)
+    filtered = _check_table(version.filtered, FILTERED_SCHEMA, f"{name}: filtered")
+    targets = _check_table(version.targets, TARGETS_SCHEMA, f"{name}: targets")
+    ids = np.asarray(filtered.column("sample_id").to_pylist(), dtype=str)
     if len(ids) > 1 and (dup := ids[1:][ids[1:] == ids[:-1]]).size:
         raise DataError(f"{name}: filtered: column sample_id: duplicate {dup[0]!r}")
-    tids = np.asarray(tt.column("sample_id").to_pylist(), dtype=str)
+    tids = np.asarray(targets.column("sample_id").to_pylist(), dtype=str)
     if tids.shape != ids.shape or (tids != ids).any():
         first = np.setxor1d(ids, tids)[:1].tolist() or ["?"]
         raise DataError(
             f"{name}: filtered and targets: column sample_id: expected the same samples, "
             f"got {len(ids)} and {len(tids)} rows (first difference {first[0]!r})"
         )
-    cats = np.asarray(ft.column("category").to_pylist(), dtype=str)
-    tcats = np.asarray(tt.column("category").to_pylist(), dtype=str)
+    cats = np.asarray(filtered.column("category").to_pylist(), dtype=str)
+    tcats = np.asarray(targets.column("category").to_pylist(), dtype=str)
     if (bad := np.flatnonzero(cats != tcats)).size:
         i = int(bad[0])
         raise DataError(f"{name}: sample {ids[i]}: column category: {cats[i]!r} in filtered, "
                         f"{tcats[i]!r} in targets")
-    return _Rows(name, ids, cats, ft, tt)
+    return _Rows(name, ids, cats, filtered, targets)
 
 
 def _png_size(data: bytes, where: str) -> tuple[int, int]:

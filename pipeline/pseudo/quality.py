@@ -15,7 +15,7 @@ import numpy as np
 
 from pipeline import UNCERTAIN
 from pipeline.data.prepared import PreparedData
-from pipeline.eval.metrics import aggregate_per_category
+from pipeline.eval.metrics import SOURCE_PX, aggregate_per_category
 from pipeline.hulls import HullSet
 from pipeline.pseudo.io import FilteredRows, MCRows, TargetRows
 from pipeline.runtime.atomic import write_text
@@ -77,18 +77,22 @@ def target_quality(
     moved: list[np.ndarray],
     gt: list[np.ndarray] | None,
     categories: list[str],
+    pixel_scale: np.ndarray | None = None,
 ) -> dict:
-    """Per-sample means over keypoints (pixels): displacement, moved share, errors vs gt."""
-    disp = np.array(
+    """Per-sample means over keypoints: displacement, moved share, errors vs gt. Keypoints are
+    network pixels; distances come out times ``pixel_scale`` (per sample), i.e. in source-image
+    pixels like every other report (None: network pixels)."""
+    scale = np.ones(len(predictions)) if pixel_scale is None else np.asarray(pixel_scale, float)
+    disp = scale * np.array(
         [np.linalg.norm(t - p, axis=1).mean() for p, t in zip(predictions, targets, strict=True)]
     )
     frac = np.array([m.mean() for m in moved])
     out = {"moved_fraction": _agg(frac, categories), "mean_displacement_px": _agg(disp, categories)}
     if gt is not None:
-        before = np.array(
+        before = scale * np.array(
             [np.linalg.norm(p - g, axis=1).mean() for p, g in zip(predictions, gt, strict=True)]
         )
-        after = np.array(
+        after = scale * np.array(
             [np.linalg.norm(t - g, axis=1).mean() for t, g in zip(targets, gt, strict=True)]
         )
         out["error_before_px"] = _agg(before, categories)
@@ -106,6 +110,13 @@ def filter_metrics(filtered: FilteredRows, mc: MCRows, data: PreparedData, hulls
     gt_3d = [data.keypoints_3d[i, hulls.keypoint_slice(c)] for i, c in enumerate(data.categories)]
     quality["direction_accuracy"] = direction_accuracy(filtered.direction, mc.keypoints_3d, gt_3d,
                                                        data.categories)
+    quality["units"] = {
+        "certain_fraction": "fraction of pixels (0-1)",
+        "certain_accuracy": "fraction of certain pixels (0-1)",
+        "mc_certain_fraction": "fraction of pixels (0-1)",
+        "reversed_fraction": "fraction of samples (0-1)",
+        "direction_accuracy": "fraction of samples (0-1)",
+    }
     return quality
 
 
@@ -113,7 +124,16 @@ def search_metrics(targets: TargetRows, mc: MCRows, data: PreparedData, hulls: H
     """``search.json``: :func:`target_quality` of the ``targets`` rows against the predictions
     (``mc`` rows) and the ground truth of every sample of ``data`` (in its order)."""
     gt = [data.keypoints_2d[i, hulls.keypoint_slice(c)] for i, c in enumerate(data.categories)]
-    return target_quality(mc.keypoints_2d, targets.targets, targets.moved, gt, data.categories)
+    quality = target_quality(
+        mc.keypoints_2d, targets.targets, targets.moved, gt, data.categories, data.pixel_scale
+    )
+    quality["units"] = {
+        "mean_displacement_px": SOURCE_PX,
+        "error_before_px": SOURCE_PX,
+        "error_after_px": SOURCE_PX,
+        "moved_fraction": "fraction of keypoints (0-1)",
+    }
+    return quality
 
 
 def write_metrics(path: Path, metrics: dict) -> None:

@@ -1,76 +1,225 @@
-"""A recursion's pseudo-label gallery: evenly spaced unlabeled training samples, two tiles each.
+"""Galleries of the pseudo-labelling, step by step, for a fixed set of unlabeled samples.
 
-Left: the image with the predicted 2D keypoints (red dots, hull outlines; the ``mc``
-artifact) and the searched 2D targets (blue crosses; ``targets``). Right: the segmentation
-pseudo-label (``filtered``, uncertain pixels green) with the targets and hull outlines in blue.
+:func:`gallery_indices` picks evenly spaced unlabeled training samples; the unlabeled set is
+the same in every recursion, so every gallery shows the same samples and a person can flip
+between recursions. Per recursion (:func:`recursion_gallery`) one row per sample, one column
+per step of paper sec. 4.1-4.2, a header row naming them:
+
+1. the image (category in the corner);
+2. MC certainty: the MC labels ``M`` where the Welch test is certain, green where not;
+3. after visibility: ``L_E`` before plane agreement (what the search scores against);
+4. after agreement: ``L_E``, the segmentation pseudo-label that trains ``T_S``;
+5. the planar map of the predicted keypoints (depth in the chosen direction);
+6. the search: predicted keypoints (red) and searched targets (blue), an arrow where one moved;
+7. the ground truth of the prepared data (segmentation, keypoints) for comparison.
+
+:func:`samples_strip` shows a few of the same samples across recursions (pseudo-label and
+search per recursion). Uncertain pixels are green everywhere.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
+from typing import NamedTuple
 
+import cv2
 import numpy as np
 
+from pipeline import UNCERTAIN
 from pipeline.data.prepared import PreparedData
 from pipeline.hulls import HullSet
-from pipeline.pseudo.io import align, decode_maps, local_to_global, read_artifact, read_mc
-from pipeline.report.figures import (
-    class_palette,
-    draw_crosses,
-    draw_keypoints,
-    grid,
-    overlay_labels,
-    put_label,
+from pipeline.ops.raster import planar_map_to_labels, render_planar_maps
+from pipeline.pseudo.io import (
+    FilteredRows,
+    MCRows,
+    TargetRows,
+    read_filtered,
+    read_mc,
+    read_targets,
 )
+from pipeline.report.figures import class_palette, draw_keypoints, grid, overlay_labels, put_label
 
+STEPS = (
+    "image",
+    "MC certain",
+    "after visibility",
+    "after agreement",
+    "predicted planes",
+    "search",
+    "ground truth",
+)
+PREDICTION_COLOUR = (255, 60, 60)
 TARGET_COLOUR = (60, 120, 255)
-COLUMNS = 8
+TRUTH_COLOUR = (60, 220, 60)
+STRIP_SAMPLES = 4
 
 
-def pseudo_label_gallery(
-    hulls: HullSet, unlabeled: PreparedData, recursion_dir: Path, n: int, scale: int = 3
+class StepArtifacts(NamedTuple):
+    """A recursion's three pseudo-label artifacts, rows of the shown samples."""
+
+    mc: MCRows
+    filtered: FilteredRows
+    targets: TargetRows
+
+
+def gallery_indices(n_unlabeled: int, n: int) -> np.ndarray:
+    """``min(n, n_unlabeled)`` evenly spaced indices into the unlabeled samples."""
+    return np.linspace(0, n_unlabeled - 1, min(n, n_unlabeled)).round().astype(int)
+
+
+def read_step_artifacts(recursion_dir: Path, shown: PreparedData, hulls: HullSet) -> StepArtifacts:
+    """``mc``, ``filtered`` and ``targets`` of ``recursion_dir`` (``data/rK``) for ``shown``."""
+    return StepArtifacts(
+        read_mc(recursion_dir / "mc", shown, hulls),
+        read_filtered(recursion_dir / "filtered", shown),
+        read_targets(recursion_dir / "targets", shown, hulls),
+    )
+
+
+def _header(text: str, width: int, height: int = 18) -> np.ndarray:
+    tile = np.full((height, width, 3), 40, np.uint8)
+    cv2.putText(
+        tile, text, (4, height - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA
+    )
+    return tile
+
+
+def _rows(tiles: list[list[np.ndarray]], headers: Sequence[str]) -> np.ndarray:
+    """A header strip above a grid of equally sized tiles, ``len(headers)`` per row."""
+    width = tiles[0][0].shape[1]
+    heads = grid([_header(h, width) for h in headers], columns=len(headers))
+    body = grid([t for row in tiles for t in row], columns=len(headers))
+    return np.concatenate([heads[:-2], body], axis=0)
+
+
+def _labels_tile(
+    image: np.ndarray, labels: np.ndarray, palette: np.ndarray, scale: int
 ) -> np.ndarray:
-    """RGB ``uint8`` grid of ``min(n, len(unlabeled))`` samples of ``unlabeled`` (the prepared
-    unlabeled training samples), from the ``mc``, ``filtered`` and ``targets`` artifacts in
-    ``recursion_dir`` (``data/rK``), images upscaled by ``scale``."""
-    mc = read_mc(recursion_dir / "mc", unlabeled, hulls)
-    # decoded here until pipeline.pseudo.io has typed filtered / targets readers
-    filtered, _ = read_artifact(recursion_dir / "filtered", "filtered")
-    targets_table, _ = read_artifact(recursion_dir / "targets", "targets")
-    filtered_rows, targets_rows = (
-        align(filtered, unlabeled, recursion_dir / "filtered"),
-        align(targets_table, unlabeled, recursion_dir / "targets"),
+    big = cv2.resize(
+        overlay_labels(image, labels, palette, 0.7),
+        None,
+        fx=scale,
+        fy=scale,
+        interpolation=cv2.INTER_NEAREST,
     )
-    picked = np.linspace(0, len(unlabeled) - 1, min(n, len(unlabeled))).round().astype(int)
-    shown = unlabeled.subset(picked)
-    pseudo_labels = decode_maps(
-        [filtered.column("pseudo_label_png")[int(filtered_rows[i])].as_py() for i in picked],
-        shown,
-        "pseudo_label_png",
-        recursion_dir / "filtered",
-    )
-    targets = local_to_global(
-        [targets_table.column("targets_2d")[int(targets_rows[i])].as_py() for i in picked],
-        shown,
-        hulls,
-        2,
-    )
+    return np.ascontiguousarray(big)
+
+
+def _predicted_planes(
+    hulls: HullSet, category: str, keypoints: np.ndarray, depth: np.ndarray, size: int
+) -> np.ndarray:
+    """Global-class labels ``(H, W)`` of the planar map of one sample's local keypoints."""
+    planes = hulls[category].local_planes()
+    maps = render_planar_maps(keypoints[None], depth[None], planes, size, size, return_masks=False)
+    local = planar_map_to_labels(maps.planar_map[0])
+    offset = hulls.class_offset(category)
+    return np.where(local > 0, local + offset, 0).astype(np.uint8)
+
+
+def _search_tile(
+    image: np.ndarray,
+    before: np.ndarray,
+    after: np.ndarray,
+    moved: np.ndarray,
+    planes: np.ndarray,
+    scale: int,
+) -> np.ndarray:
+    every = np.ones(len(before), bool)
+    big = draw_keypoints(image, after, every, scale, planes, colour=TARGET_COLOUR)
+    for i in range(len(before)):
+        p0 = np.round((before[i] + 0.5) * scale - 0.5).astype(int)
+        p1 = np.round((after[i] + 0.5) * scale - 0.5).astype(int)
+        cv2.circle(
+            big, (int(p0[0]), int(p0[1])), max(2, scale // 2), PREDICTION_COLOUR, -1, cv2.LINE_AA
+        )
+        if moved[i]:
+            cv2.arrowedLine(
+                big,
+                (int(p0[0]), int(p0[1])),
+                (int(p1[0]), int(p1[1])),
+                (255, 255, 0),
+                1,
+                cv2.LINE_AA,
+                tipLength=0.3,
+            )
+    return big
+
+
+def step_tiles(
+    hulls: HullSet, shown: PreparedData, steps: StepArtifacts, j: int, scale: int = 3
+) -> list[np.ndarray]:
+    """The :data:`STEPS` tiles of sample ``j`` of ``shown``."""
+    category = shown.categories[j]
+    image = shown.images[j]
+    size = image.shape[0]
     palette = class_palette(hulls.num_classes)
-    tiles = []
-    for j, i in enumerate(picked):
-        category = unlabeled.categories[i]
-        keypoints = hulls.keypoint_slice(category)
-        every = np.ones(keypoints.stop - keypoints.start, bool)
-        planes = hulls[category].local_planes()
-        image_tile = draw_keypoints(unlabeled.images[i], mc.keypoints_2d[i], every, scale, planes)
-        image_tile = draw_crosses(image_tile, targets[j, keypoints], scale, TARGET_COLOUR)
-        label_tile = draw_keypoints(
-            overlay_labels(unlabeled.images[i], pseudo_labels[j], palette, 0.7),
-            targets[j, keypoints],
+    planes = hulls[category].local_planes()
+    local = hulls.keypoint_slice(category)
+    mc, filtered, targets = steps
+    certain = np.where(mc.certain[j], mc.labels[j], UNCERTAIN).astype(np.uint8)
+    depth = mc.keypoints_3d[j][:, 2] * float(filtered.direction[j])
+    predicted = _predicted_planes(hulls, category, mc.keypoints_2d[j], depth, size)
+    every = np.ones(local.stop - local.start, bool)
+    truth = draw_keypoints(
+        overlay_labels(image, shown.segmentation[j], palette, 0.7),
+        shown.keypoints_2d[j, local],
+        shown.defined[j, local],
+        scale,
+        planes,
+        TRUTH_COLOUR,
+        hollow=~shown.visibility[j, local],
+    )
+    return [
+        put_label(_labels_tile(image, np.zeros_like(certain), palette, scale), category),
+        _labels_tile(image, certain, palette, scale),
+        _labels_tile(image, filtered.search_labels[j], palette, scale),
+        _labels_tile(image, filtered.pseudo_labels[j], palette, scale),
+        draw_keypoints(
+            overlay_labels(image, predicted, palette, 0.7),
+            mc.keypoints_2d[j],
             every,
             scale,
             planes,
-            colour=TARGET_COLOUR,
-        )
-        tiles += [put_label(image_tile, category), label_tile]
-    return grid(tiles, columns=COLUMNS)
+            PREDICTION_COLOUR,
+        ),
+        _search_tile(
+            image, mc.keypoints_2d[j], targets.targets[j], targets.moved[j], planes, scale
+        ),
+        truth,
+    ]
+
+
+def recursion_gallery(
+    hulls: HullSet, unlabeled: PreparedData, recursion_dir: Path, n: int, scale: int = 3
+) -> np.ndarray:
+    """RGB ``uint8`` picture: :data:`STEPS` for ``n`` samples of ``unlabeled`` (the prepared
+    unlabeled training samples) from the artifacts in ``recursion_dir``."""
+    shown = unlabeled.subset(gallery_indices(len(unlabeled), n))
+    steps = read_step_artifacts(recursion_dir, shown, hulls)
+    rows = [step_tiles(hulls, shown, steps, j, scale) for j in range(len(shown))]
+    return _rows(rows, STEPS)
+
+
+def samples_strip(
+    hulls: HullSet, unlabeled: PreparedData, recursion_dirs: dict[str, Path], n: int, scale: int = 3
+) -> np.ndarray:
+    """The first :data:`STRIP_SAMPLES` gallery samples across recursions: the ground truth,
+    then per recursion its pseudo-label (after agreement) and its search."""
+    picked = gallery_indices(len(unlabeled), n)[:STRIP_SAMPLES]
+    shown = unlabeled.subset(picked)
+    per_recursion = {
+        name: read_step_artifacts(d, shown, hulls) for name, d in recursion_dirs.items()
+    }
+    headers = ["ground truth"] + [
+        f"{name} {step}" for name in per_recursion for step in ("after agreement", "search")
+    ]
+    rows = []
+    for j in range(len(shown)):
+        row = None
+        for steps in per_recursion.values():
+            tiles = step_tiles(hulls, shown, steps, j, scale)
+            row = [put_label(tiles[-1], shown.categories[j])] if row is None else row
+            row += [tiles[3], tiles[5]]
+        rows.append(row)
+    return _rows(rows, headers)

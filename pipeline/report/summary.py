@@ -19,7 +19,7 @@ from pipeline.errors import DataError
 from pipeline.eval.evaluation import METRICS
 from pipeline.hulls import HullSet
 from pipeline.report.figures import encode_png
-from pipeline.report.gallery import pseudo_label_gallery
+from pipeline.report.gallery import recursion_gallery, samples_strip
 from pipeline.report.tables import (
     per_category_table,
     plot_recursions,
@@ -112,16 +112,21 @@ def summary_markdown(heading: str, results: dict[str, dict | None], pseudo: dict
     ]
     for metric in METRICS:
         lines += [f"## {metric} per category (test)", "", per_category_table(results, metric), ""]
-    for name in pseudo:
+    if pseudo:
         lines += [
-            f"## Pseudo-labels of {name}",
+            "## Pseudo-labels step by step",
             "",
-            "Left: image, predicted 2D (red dots, hull outlines) and searched targets "
-            "(blue crosses). Right: segmentation pseudo-label, uncertain in green.",
+            "The same unlabeled samples in every recursion, one row each. Columns: the image; "
+            "the MC labels where the Welch test is certain; the labels after visibility; after "
+            "plane agreement (what trains the segmentation); the planar map of the predicted "
+            "keypoints; the search (predicted keypoints red, targets blue, an arrow where one "
+            "moved); the ground truth. Uncertain pixels are green.",
             "",
-            f"![{name} gallery](galleries/{name}.png)",
+            "![the same samples across recursions](galleries/samples.png)",
             "",
         ]
+    for name in pseudo:
+        lines += [f"### {name}", "", f"![{name} gallery](galleries/{name}.png)", ""]
     return "\n".join(lines)
 
 
@@ -142,8 +147,12 @@ def build_report(
     rows = recursion_rows(results)
     galleries = {"recursions.png": plot_recursions(rows)}
     for name in pseudo:
-        picture = pseudo_label_gallery(hulls, unlabeled, data_dir / name, gallery_samples)
+        picture = recursion_gallery(hulls, unlabeled, data_dir / name, gallery_samples)
         galleries[f"{name}.png"] = encode_png(picture)
+    if pseudo:
+        dirs = {name: data_dir / name for name in pseudo}
+        strip = samples_strip(hulls, unlabeled, dirs, gallery_samples)
+        galleries["samples.png"] = encode_png(strip)
     heading = f"# PPH results ({source}, {labeled_fraction:.0%} labels, hull set {hulls.name})"
     return ReportFiles(
         recursions_csv=rows_to_csv(rows),

@@ -65,13 +65,14 @@ def per_category_table(results: dict[str, dict], metric: str, split: str = "test
 
 
 def pseudo_table(pseudo: dict[str, dict]) -> str:
-    """Pseudo-label quality per recursion (filter and search metrics, category means)."""
+    """Pseudo-label quality per recursion (filter and search metrics, category means); 2D
+    errors in source-image pixels like the metric tables."""
     cols = [
         ("filter", "certain_fraction", "certain px"),
         ("filter", "certain_accuracy", "certain-px acc."),
         ("search", "moved_fraction", "moved kp"),
-        ("search", "error_before_px", "2D err before"),
-        ("search", "error_after_px", "2D err after"),
+        ("search", "error_before_px", "2D err before (px)"),
+        ("search", "error_after_px", "2D err after (px)"),
     ]
     lines = ["| recursion | " + " | ".join(c[2] for c in cols) + " |", "|---|" + "---|" * len(cols)]
     for name, d in pseudo.items():

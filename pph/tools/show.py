@@ -31,22 +31,34 @@ def command(
     out: Annotated[Path, typer.Option(help="output PNG")] = Path("reports/samples.png"),
     per_category: Annotated[int, typer.Option(help="samples per category")] = 4,
     scale: Annotated[int, typer.Option(help="upscaling factor")] = 4,
+    images: Annotated[
+        Path | None,
+        typer.Option(help="also write each shown sample's image here as <category>-<n>.png"),
+    ] = None,
 ) -> None:
     """Each sample twice: image with keypoints (hollow = invisible) and hull polygons, and the
-    segmentation overlaid."""
+    segmentation overlaid. ``--images DIR`` also writes the plain images (e.g. to try
+    ``pph predict`` on them)."""
     cfg = config_from(params, set_)
     hulls = build_hulls(cfg.data)
     ds = load_prepared(data, hulls)
     palette = class_palette(hulls.num_classes)
     tiles = []
-    for ci, cat in enumerate(hulls.category_names):
-        sl = hulls.keypoint_slice(cat)
-        planes = hulls[cat].local_planes()
-        for i in np.flatnonzero(ds.category_index == ci)[:per_category]:
-            kp, dfn, vis = ds.keypoints_2d[i, sl], ds.defined[i, sl], ds.visibility[i, sl]
-            a = draw_keypoints(ds.images[i], kp, dfn, scale, planes, hollow=~vis)
+    for index, category in enumerate(hulls.category_names):
+        local = hulls.keypoint_slice(category)
+        planes = hulls[category].local_planes()
+        for n, i in enumerate(np.flatnonzero(ds.category_index == index)[:per_category]):
+            kp, defined = ds.keypoints_2d[i, local], ds.defined[i, local]
+            visible = ds.visibility[i, local]
+            with_hulls = draw_keypoints(ds.images[i], kp, defined, scale, planes, hollow=~visible)
             seg = overlay_labels(ds.images[i], ds.segmentation[i], palette, 0.6)
-            b = draw_keypoints(seg, kp, dfn & vis, scale)
-            tiles += [put_label(a, cat), b]
+            tiles += [
+                put_label(with_hulls, category),
+                draw_keypoints(seg, kp, defined & visible, scale),
+            ]
+            if images is not None:
+                save_png(images / f"{category}-{n}.png", ds.images[i])
     save_png(out, grid(tiles, columns=2 * per_category))
-    typer.echo(f"wrote {out} ({len(tiles) // 2} samples)")
+    typer.echo(
+        f"wrote {out} ({len(tiles) // 2} samples)" + (f", images in {images}" if images else "")
+    )
