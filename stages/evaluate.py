@@ -18,29 +18,26 @@ from pipeline.eval.run import evaluate_baseline, evaluate_model
 from pipeline.nets import build_model
 from pipeline.runtime.atomic import write_text
 from pipeline.train.checkpoint import load_checkpoint
+from pph import options as opt
 from pph.build import build_model_args, resolve_device, set_threads
 from pph.data import build_hulls
-from pph.options import ParamsOpt, RecursionOpt, SetOpt, config_from, user_errors
 
 
-@user_errors
+@opt.stage_command(recursion="r0")
 def command(
-    recursion: RecursionOpt = "r0",
-    params: ParamsOpt = Path("params.yaml"),
-    set_: SetOpt = None,
+    common: opt.Common,
     model: Annotated[Path | None, typer.Option(help="checkpoint; omit with --baseline")] = None,
     baseline: Annotated[
         bool, typer.Option(help="trivial baseline: per-category mean shapes")
     ] = False,
-    train_data: Annotated[Path, typer.Option(help="prepared train Parquet")] = ...,
+    train_data: opt.DataOpt = ...,
     test_data: Annotated[Path, typer.Option(help="prepared test Parquet")] = ...,
-    metrics_out: Annotated[Path, typer.Option(help="metrics JSON")] = ...,
+    metrics_out: opt.MetricsOutOpt = ...,
     predictions_out: Annotated[Path, typer.Option(help="per-sample predictions Parquet")] = ...,
-    progress: Annotated[bool, typer.Option(help="progress bars")] = True,
 ) -> None:
     """Write ``metrics.json`` (test and unlabeled-train, every metric overall and per
     category) and ``predictions.parquet``."""
-    cfg = config_from(params, set_)
+    cfg, recursion = common.config(), common.recursion
     set_threads(cfg)
     hulls = build_hulls(cfg.data)
     train = load_prepared(train_data, hulls)
@@ -61,7 +58,7 @@ def command(
             hulls,
             cfg.evaluate.batch_size,
             resolve_device(cfg.train.device),
-            progress,
+            common.progress,
         )
     write_predictions(predictions_out, evaluation.predictions, recursion, baseline)
     write_text(metrics_out, json.dumps(evaluation.metrics, indent=2, sort_keys=True) + "\n")

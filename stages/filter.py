@@ -11,51 +11,42 @@ every rank is a shard and rank 0 merges and writes the metrics; with separate pr
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Annotated
-
 import numpy as np
 import typer
 
-from pipeline.data.prepared import load_prepared
-from pipeline.pseudo.io import (
-    FilteredRows,
-    MCRows,
-    merge_shards,
-    read_filtered,
-    read_mc,
-    write_filtered,
-)
+from pipeline.data.prepared import load_unlabeled
+from pipeline.pseudo import io as artifacts
 from pipeline.pseudo.labelling import filter_pseudo_labels
 from pipeline.pseudo.quality import filter_metrics, write_metrics
 from pipeline.runtime import distributed
+from pipeline.runtime.distributed import Shard
 from pph import options as opt
 from pph.config import as_dict
 from pph.data import build_hulls
 
 
-@opt.user_errors
+@opt.stage_command(recursion="r1", shards=True)
 def command(
-    recursion: opt.RecursionOpt = "r1",
-    params: opt.ParamsOpt = Path("params.yaml"),
-    set_: opt.SetOpt = None,
-    mc: Annotated[Path, typer.Option(help="MC artifact directory")] = ...,
-    data: Annotated[Path, typer.Option(help="prepared train Parquet")] = ...,
-    out: Annotated[Path, typer.Option(help="output artifact directory")] = ...,
-    metrics_out: Annotated[Path, typer.Option(help="metrics JSON")] = ...,
-    progress: Annotated[bool, typer.Option(help="progress bars")] = True,
-    shard_index: opt.ShardIndexOpt = None,
-    shard_count: opt.ShardCountOpt = None,
-    merge: opt.MergeOpt = False,
+    common: opt.Common,
+    mc: opt.McOpt = ...,
+    data: opt.DataOpt = ...,
+    out: opt.OutDirOpt = ...,
+    metrics_out: opt.MetricsOutOpt = ...,
 ) -> None:
-    """Write the pseudo-label L_E per unlabeled sample and a small metrics file."""
-    cfg = opt.config_from(params, set_)
+    """Write the pseudo-label L_E per unlabeled sample (MC certainty, then visibility with depth
+    reversal, then plane agreement) and its quality (filter.json)."""
+    cfg, recursion = common.config(), common.recursion
     hulls = build_hulls(cfg.data)
-    prepared = load_prepared(data, hulls)
-    unlabeled = prepared.subset(~prepared.is_labeled)
+    unlabeled = load_unlabeled(data, hulls)
     extra = {"recursion": recursion}
 
-    def report(filtered: FilteredRows, mc_rows: MCRows) -> None:
+    def report(
+        filtered: artifacts.FilteredRows, mc_rows: artifacts.MCRows, shard: Shard | None = None
+    ) -> None:
+        if shard is not None and not shard.single:  # a staged part: the merge reports
+            count = len(filtered.sample_ids)
+            typer.echo(f"{recursion}: pseudo-labels for {count} samples{shard.label}")
+            return
         metrics = filter_metrics(filtered, mc_rows, unlabeled, hulls)
         write_metrics(metrics_out, metrics)
         certain = metrics["certain_fraction"]["mean"]
@@ -68,7 +59,7 @@ def command(
 
     def filter_part(shard: distributed.Shard) -> None:
         mine = shard.select(unlabeled)
-        mc_rows = read_mc(mc, mine, hulls)
+        mc_rows = artifacts.read_mc(mc, mine, hulls)
         filtered = filter_pseudo_labels(
             hulls,
             mine.categories,
@@ -83,16 +74,12 @@ def command(
             occlusion_threshold=cfg.filter.occlusion_threshold,
             where=str(mc),
         )
-        write_filtered(out, filtered, extra, shard)
-        if shard.single:
-            report(filtered, mc_rows)
-        else:
-            typer.echo(f"{recursion}: pseudo-labels for {len(mine)} samples{shard.label}")
+        artifacts.write_filtered(out, filtered, extra, shard)
+        report(filtered, mc_rows, shard)
 
     def merge_parts(shard: distributed.Shard) -> None:
-        merge_shards(out, "filtered", shard.count, shard.key)
-        report(read_filtered(out, unlabeled), read_mc(mc, unlabeled, hulls))
+        artifacts.merge_shards(out, "filtered", shard.count, shard.key)
+        report(artifacts.read_filtered(out, unlabeled), artifacts.read_mc(mc, unlabeled, hulls))
 
     key = distributed.run_key("filter", as_dict(cfg), [mc, data], **extra)
-    options = distributed.ShardOptions(shard_index, shard_count, merge)
-    distributed.run_sharded(options, key, filter_part, merge_parts)
+    distributed.run_sharded(common.shards, key, filter_part, merge_parts)

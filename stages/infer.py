@@ -29,21 +29,16 @@ from pph.config import as_dict
 from pph.data import build_hulls
 
 
-@opt.user_errors
+@opt.stage_command(recursion="r1", shards=True)
 def command(
-    recursion: opt.RecursionOpt = "r1",
-    params: opt.ParamsOpt = Path("params.yaml"),
-    set_: opt.SetOpt = None,
+    common: opt.Common,
     model: Annotated[Path, typer.Option(help="previous recursion's checkpoint")] = ...,
-    data: Annotated[Path, typer.Option(help="prepared train Parquet")] = ...,
-    out: Annotated[Path, typer.Option(help="output artifact directory")] = ...,
-    progress: Annotated[bool, typer.Option(help="progress bars")] = True,
-    shard_index: opt.ShardIndexOpt = None,
-    shard_count: opt.ShardCountOpt = None,
-    merge: opt.MergeOpt = False,
+    data: opt.DataOpt = ...,
+    out: opt.OutDirOpt = ...,
 ) -> None:
     """Run T_B, T_R, T_X once and T_S N_D times per unlabeled image; Welch certainty."""
-    cfg = opt.config_from(params, set_)
+    cfg, recursion = common.config(), common.recursion
+    progress = common.progress
     set_threads(cfg)
     extra = {
         "recursion": recursion,
@@ -65,17 +60,26 @@ def command(
         model_args = build_model_args(cfg, hulls)
         if not model_args.with_segmentation:
             raise DataError(
-                f"{model}: the model has no segmentation branch (100 % labels); recursions "
-                "need one"
+                f"{model}: the model has no segmentation branch (100 % labels); recursions need one"
             )
         checkpoint = load_checkpoint(model, model_args)
         net = build_model(model_args)
         net.load_state_dict(checkpoint["model"])
         device = distributed.device_for(resolve_device(cfg.train.device), distributed.from_env())
         net.to(device)
-        rows = mc_inference(net, unlabeled, hulls, cfg.infer.n_dropout, cfg.infer.alpha,
-                            cfg.infer.batch_size, cfg.infer.seed, device, progress,
-                            shard.index, shard.count)
+        rows = mc_inference(
+            net,
+            unlabeled,
+            hulls,
+            cfg.infer.n_dropout,
+            cfg.infer.alpha,
+            cfg.infer.batch_size,
+            cfg.infer.seed,
+            device,
+            progress,
+            shard.index,
+            shard.count,
+        )
         write_mc(out, rows, extra, shard)
         certain = f"{rows.certain.mean():.1%}" if len(rows.sample_ids) else "-"
         typer.echo(
@@ -88,5 +92,4 @@ def command(
         typer.echo(f"{recursion}: merged {shard.count} MC shards into {out}")
 
     key = distributed.run_key("infer", as_dict(cfg), [model, data], **extra)
-    options = distributed.ShardOptions(shard_index, shard_count, merge)
-    distributed.run_sharded(options, key, infer_part, merge_parts)
+    distributed.run_sharded(common.shards, key, infer_part, merge_parts)

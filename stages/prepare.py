@@ -8,8 +8,8 @@ from typing import Annotated
 import typer
 
 from pipeline.errors import UserError
+from pph import options as opt
 from pph.data import build_hulls, synth_config
-from pph.options import ParamsOpt, SetOpt, config_from, user_errors
 
 # The params that name files prepare reads. dvc.yaml lists each (``${data.hulls}``, ...) as a
 # dependency of prepare, so editing the data re-runs it (tests/test_dvc_deps.py checks this).
@@ -24,16 +24,15 @@ RAW_INPUT_PARAMS = (
 NO_RAW_INPUT = "data/README.md"
 
 
-@user_errors
+@opt.stage_command(progress=False)
 def command(
-    params: ParamsOpt = Path("params.yaml"),
-    set_: SetOpt = None,
+    common: opt.Common,
     out: Annotated[Path, typer.Option(help="output directory")] = ...,
 ) -> None:
     """Generate (synthetic) or convert (pascal3d) the dataset into the prepared schema."""
     from pipeline.data.dataset import Pascal3DSource, SyntheticSource, prepare_dataset
 
-    cfg = config_from(params, set_)
+    cfg = common.config()
     data = cfg.data
     if data.source == "synthetic":
         source = SyntheticSource(
@@ -44,8 +43,8 @@ def command(
         for key in ("train_json", "val_json", "image_root"):
             if getattr(p3d, key) == NO_RAW_INPUT:
                 raise UserError(
-                    f"{params}: data.pascal3d.{key} is {NO_RAW_INPUT}, params.yaml's stand-in "
-                    "while the source is synthetic; set the PASCAL3D+ paths (profiles/"
+                    f"{common.params}: data.pascal3d.{key} is {NO_RAW_INPUT}, params.yaml's "
+                    "stand-in while the source is synthetic; set the PASCAL3D+ paths (profiles/"
                     "pascal3d.yaml has the default layout data/pascal3d/..., docs/pascal3d.md)"
                 )
         source = Pascal3DSource(

@@ -13,20 +13,18 @@ import typer
 from pipeline.data.prepared import load_prepared
 from pipeline.report.summary import build_report, read_metrics, read_pseudo_metrics
 from pipeline.runtime.atomic import atomic_dir, write_text
+from pph import options as opt
 from pph.data import build_hulls
-from pph.options import ParamsOpt, SetOpt, config_from, user_errors
 
 
-@user_errors
+@opt.stage_command()
 def command(
-    params: ParamsOpt = Path("params.yaml"),
-    set_: SetOpt = None,
+    common: opt.Common,
     reports: Annotated[Path, typer.Option("--out", help="reports directory")] = ...,
     data_dir: Annotated[Path, typer.Option(help="data directory")] = ...,
-    progress: Annotated[bool, typer.Option(help="progress bars")] = True,
 ) -> None:
     """Summarise every recursion's metrics and pseudo-labels."""
-    cfg = config_from(params, set_)
+    cfg = common.config()
     hulls = build_hulls(cfg.data)
     names = cfg.recursion_names()
     results = read_metrics(reports, names)

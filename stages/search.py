@@ -17,47 +17,39 @@ from typing import Annotated
 
 import typer
 
-from pipeline.data.prepared import load_prepared
-from pipeline.pseudo.io import (
-    MCRows,
-    TargetRows,
-    merge_shards,
-    read_filtered,
-    read_mc,
-    read_targets,
-    write_targets,
-)
+from pipeline.data.prepared import load_unlabeled
+from pipeline.pseudo import io as artifacts
 from pipeline.pseudo.labelling import search_targets
 from pipeline.pseudo.quality import search_metrics, write_metrics
 from pipeline.runtime import distributed
+from pipeline.runtime.distributed import Shard
 from pph import options as opt
 from pph.config import as_dict
 from pph.data import build_hulls
 
 
-@opt.user_errors
+@opt.stage_command(recursion="r1", shards=True)
 def command(
-    recursion: opt.RecursionOpt = "r1",
-    params: opt.ParamsOpt = Path("params.yaml"),
-    set_: opt.SetOpt = None,
-    mc: Annotated[Path, typer.Option(help="MC artifact directory")] = ...,
+    common: opt.Common,
+    mc: opt.McOpt = ...,
     labels: Annotated[Path, typer.Option(help="filtered artifact directory")] = ...,
-    data: Annotated[Path, typer.Option(help="prepared train Parquet")] = ...,
-    out: Annotated[Path, typer.Option(help="output artifact directory")] = ...,
-    metrics_out: Annotated[Path, typer.Option(help="metrics JSON")] = ...,
-    progress: Annotated[bool, typer.Option(help="progress bars")] = True,
-    shard_index: opt.ShardIndexOpt = None,
-    shard_count: opt.ShardCountOpt = None,
-    merge: opt.MergeOpt = False,
+    data: opt.DataOpt = ...,
+    out: opt.OutDirOpt = ...,
+    metrics_out: opt.MetricsOutOpt = ...,
 ) -> None:
-    """Write per sample and keypoint the target, chosen plane and candidate, IoU, moved."""
-    cfg = opt.config_from(params, set_)
+    """Write per sample and keypoint the searched 2D target, the chosen plane and candidate,
+    its IoU and whether it moved, and the targets' quality (search.json)."""
+    cfg, recursion = common.config(), common.recursion
     hulls = build_hulls(cfg.data)
-    prepared = load_prepared(data, hulls)
-    unlabeled = prepared.subset(~prepared.is_labeled)
+    unlabeled = load_unlabeled(data, hulls)
     extra = {"recursion": recursion, "enabled": cfg.search.enabled}
 
-    def report(targets: TargetRows, mc_rows: MCRows) -> None:
+    def report(
+        targets: artifacts.TargetRows, mc_rows: artifacts.MCRows, shard: Shard | None = None
+    ) -> None:
+        if shard is not None and not shard.single:  # a staged part: the merge reports
+            typer.echo(f"{recursion}: targets for {len(targets.sample_ids)} samples{shard.label}")
+            return
         metrics = search_metrics(targets, mc_rows, unlabeled, hulls)
         write_metrics(metrics_out, metrics)
         before, after = metrics["error_before_px"]["mean"], metrics["error_after_px"]["mean"]
@@ -68,8 +60,8 @@ def command(
 
     def search_part(shard: distributed.Shard) -> None:
         mine = shard.select(unlabeled)
-        mc_rows = read_mc(mc, mine, hulls)
-        filtered = read_filtered(labels, mine)
+        mc_rows = artifacts.read_mc(mc, mine, hulls)
+        filtered = artifacts.read_filtered(labels, mine)
         targets = search_targets(
             hulls,
             mine.categories,
@@ -85,16 +77,14 @@ def command(
             where=str(mc),
             n_rounds=cfg.search.n_rounds,
         )
-        write_targets(out, targets, extra, shard)
-        if shard.single:
-            report(targets, mc_rows)
-        else:
-            typer.echo(f"{recursion}: targets for {len(mine)} samples{shard.label}")
+        artifacts.write_targets(out, targets, extra, shard)
+        report(targets, mc_rows, shard)
 
     def merge_parts(shard: distributed.Shard) -> None:
-        merge_shards(out, "targets", shard.count, shard.key)
-        report(read_targets(out, unlabeled, hulls), read_mc(mc, unlabeled, hulls))
+        artifacts.merge_shards(out, "targets", shard.count, shard.key)
+        report(
+            artifacts.read_targets(out, unlabeled, hulls), artifacts.read_mc(mc, unlabeled, hulls)
+        )
 
     key = distributed.run_key("search", as_dict(cfg), [mc, labels, data], **extra)
-    options = distributed.ShardOptions(shard_index, shard_count, merge)
-    distributed.run_sharded(options, key, search_part, merge_parts)
+    distributed.run_sharded(common.shards, key, search_part, merge_parts)

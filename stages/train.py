@@ -19,39 +19,43 @@ from pipeline.data.prepared import load_prepared
 from pipeline.errors import DataError
 from pipeline.runtime import distributed
 from pipeline.train.run import train_recursion
+from pph import options as opt
 from pph.build import build_model_args, build_train_args, set_threads
 from pph.config import as_dict
 from pph.data import build_hulls
-from pph.options import ParamsOpt, RecursionOpt, SetOpt, config_from, user_errors
 
 RESUME_DIR = Path(".pph-resume")
 
 
-@user_errors
+@opt.stage_command(recursion="r0")
 def command(
-    recursion: RecursionOpt = "r0",
-    params: ParamsOpt = Path("params.yaml"),
-    set_: SetOpt = None,
-    data: Annotated[Path, typer.Option(help="prepared train Parquet")] = ...,
+    common: opt.Common,
+    data: opt.DataOpt = ...,
     init: Annotated[Path | None, typer.Option(help="previous recursion's model (r > 0)")] = None,
     labels: Annotated[Path | None, typer.Option(help="filtered pseudo-labels dir (r > 0)")] = None,
     targets: Annotated[Path | None, typer.Option(help="searched 2D targets dir (r > 0)")] = None,
     out: Annotated[Path, typer.Option(help="model checkpoint")] = ...,
     curve: Annotated[Path, typer.Option(help="training curve CSV")] = ...,
-    progress: Annotated[bool, typer.Option(help="progress bars")] = True,
 ) -> None:
     """Train one recursion's model and write its checkpoint and training curve."""
     env = distributed.from_env()
     try:
-        _train(env, recursion, params, set_, data, init, labels, targets, out, curve, progress)
+        _train(env, common, data, init, labels, targets, out, curve)
     finally:
         distributed.shutdown()
 
 
-def _train(env: distributed.DistEnv, recursion: str, params: Path, set_: list[str] | None,
-           data: Path, init: Path | None, labels: Path | None, targets: Path | None, out: Path,
-           curve: Path, progress: bool) -> None:
-    cfg = config_from(params, set_)
+def _train(
+    env: distributed.DistEnv,
+    common: opt.Common,
+    data: Path,
+    init: Path | None,
+    labels: Path | None,
+    targets: Path | None,
+    out: Path,
+    curve: Path,
+) -> None:
+    cfg, recursion = common.config(), common.recursion
     set_threads(cfg)
     hulls = build_hulls(cfg.data)
     prepared = load_prepared(data, hulls)
@@ -78,6 +82,6 @@ def _train(env: distributed.DistEnv, recursion: str, params: Path, set_: list[st
         model_path=out,
         curve_path=curve,
         env=env,
-        progress=progress,
+        progress=common.progress,
         log=typer.echo,
     )

@@ -204,8 +204,28 @@ def command_of(cmd: str) -> tuple[str | None, list[str]]:
 
 
 @functools.cache
+def shared_options(root: Path) -> dict[str, ast.expr]:
+    """The option aliases of ``pph/options.py`` (``DataOpt = Annotated[Path, ...]``), by name."""
+    path = root / "pph" / "options.py"
+    if not path.is_file():
+        return {}
+    return {
+        node.targets[0].id: node.value
+        for node in ast.parse(path.read_text()).body
+        if isinstance(node, ast.Assign) and isinstance(node.targets[0], ast.Name)
+    }
+
+
+def _resolved(root: Path, ann: ast.expr | None) -> ast.expr | None:
+    """An annotation, or the alias of ``pph/options.py`` it names (``opt.McOpt``, ``McOpt``)."""
+    name = ann.attr if isinstance(ann, ast.Attribute) else getattr(ann, "id", None)
+    return shared_options(root).get(name, ann) if name else ann
+
+
+@functools.cache
 def path_options(root: Path, command: str) -> dict[str, bool]:
-    """``--option -> required`` for each ``Path`` option of ``stages/<command>.py``'s command."""
+    """``--option -> required`` for each ``Path`` option of ``stages/<command>.py``'s command
+    (declared there or through a shared alias of ``pph/options.py``)."""
     tree = ast.parse((root / "stages" / f"{command}.py").read_text())
     fn = next(n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "command")
     args = fn.args.args + fn.args.kwonlyargs
@@ -213,9 +233,9 @@ def path_options(root: Path, command: str) -> dict[str, bool]:
     defaults += fn.args.kw_defaults
     out = {}
     for arg, default in zip(args, defaults, strict=True):
-        ann = arg.annotation
+        ann = _resolved(root, arg.annotation)
         if not (isinstance(ann, ast.Subscript) and ast.unparse(ann.value) == "Annotated"):
-            continue  # ParamsOpt and friends: shared options, not data paths
+            continue
         kind, option = ann.slice.elts[0], ann.slice.elts[1]
         if "Path" not in ast.unparse(kind):
             continue

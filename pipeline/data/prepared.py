@@ -231,3 +231,9 @@ def load_prepared(path: str | Path, hulls: HullSet) -> PreparedData:
         seg,
         np.asarray(cols["pixel_scale"], np.float32),
     )
+
+
+def load_unlabeled(path: str | Path, hulls: HullSet) -> PreparedData:
+    """The unlabeled samples of a prepared file (what a recursion pseudo-labels), in file order."""
+    prepared = load_prepared(path, hulls)
+    return prepared.subset(~prepared.is_labeled)

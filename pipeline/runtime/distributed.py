@@ -306,7 +306,7 @@ def run_key(stage: str, config: dict, inputs: list[Path], **facts: Any) -> str:
 
 
 def run_sharded(
-    options: ShardOptions,
+    options: ShardOptions | tuple[int | None, int | None, bool],
     key: str,
     part: Callable[[Shard], None],
     merge: Callable[[Shard], None],
@@ -322,7 +322,7 @@ def run_sharded(
     here and used only for these barriers, whatever device the stage computes on).
     """
     env = from_env()
-    shard = resolve_shard(options, env, key)
+    shard = resolve_shard(ShardOptions(*options), env, key)  # options: or a plain 3-tuple
     init(env, "cpu")
     try:
         if not shard.merge_only:
