@@ -40,6 +40,9 @@ ONE_RECURSION = ("-S", "~recursions.r2", "-S", "~recursions.r3")  # Hydra deleti
 
 
 def _exp_run(repo, *extra: str, targets: tuple[str, ...] = ()) -> None:
+    # an experiment leaves its params in the workspace: start each from the committed ones
+    # (the documented `git checkout params.yaml`)
+    sh("git", "checkout", "--", "params.yaml", cwd=repo)
     cmd = command_for("pascal3d")  # what `make repro PROFILE=pascal3d` runs, in the repo
     assert cmd[:3] == ["dvc", "exp", "run"]
     args = [*cmd[3:], *(a for k, v in SMOKE.items() for a in ("-S", f"{k}={hydra_value(v)}"))]
