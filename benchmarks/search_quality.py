@@ -30,9 +30,10 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.settings import ROOT, bench_main
-from pipeline.data.prepared import load_prepared
+from pipeline import UNCERTAIN
+from pipeline.data.prepared import load_unlabeled
 from pipeline.eval.metrics import aggregate_per_category
-from pipeline.pseudo.io import align, decode_maps, read_artifact, read_mc
+from pipeline.pseudo.io import read_filtered, read_mc
 from pipeline.pseudo.labelling import search_targets
 from pipeline.pseudo.quality import direction_accuracy, true_direction
 from pph.data import build_hulls
@@ -104,25 +105,21 @@ def run(recursion: str = "r1", labels: str = "pseudo", direction: str = "chosen"
         raise ValueError(f"labels must be one of {LABELS}, got {labels!r}")
     cfg = config_from(params, None)
     hulls = build_hulls(cfg.data)
-    prep = load_prepared(data_dir / "prepared/train.parquet", hulls)
-    unl = prep.subset(~prep.is_labeled)
+    unl = load_unlabeled(data_dir / "prepared/train.parquet", hulls)
     rows = read_mc(data_dir / recursion / "mc", unl, hulls)
-    fdir = data_dir / recursion / "filtered"
-    ft, _ = read_artifact(fdir, "filtered")
-    fi = align(ft, unl, fdir)
+    filtered = read_filtered(data_dir / recursion / "filtered", unl, maps=("search_labels",))
     if labels == "gt":
         maps = unl.segmentation.copy()
     elif labels == "mc-certain":
-        maps = np.where(rows.certain, rows.labels, 255).astype(np.uint8)
+        maps = np.where(rows.certain, rows.labels, UNCERTAIN).astype(np.uint8)
     elif labels == "mc-all":
         maps = rows.labels.astype(np.uint8)
     else:
-        maps = decode_maps([ft.column("search_label_png")[int(i)].as_py() for i in fi], unl,
-                           "search_label_png", fdir)
+        maps = filtered.search_labels
     sl = [hulls.keypoint_slice(c) for c in unl.categories]
     gt = [unl.keypoints_2d[i, s].astype(np.float64) for i, s in enumerate(sl)]
     vis = [unl.visibility[i, s] for i, s in enumerate(sl)]
-    chosen = np.asarray([ft.column("direction")[int(i)].as_py() for i in fi], np.int8)
+    chosen = filtered.direction
     gt3 = [unl.keypoints_3d[i, s] for i, s in enumerate(sl)]
     dirs = oracle_direction(rows.keypoints_3d, gt3) if direction == "oracle" else chosen
     before = _errors(rows.keypoints_2d, gt, vis, unl.categories)

@@ -54,6 +54,7 @@ from pipeline.hulls import HullSet, load_hulls
 from pipeline.nets import ModelArgs, PPHNet, build_model
 from pipeline.ops.coords import points3d_to_pixels
 from pipeline.train.checkpoint import load_checkpoint
+from pipeline.train.engine import image_tensor
 
 __all__ = [
     "IMAGE_SUFFIXES",
@@ -260,7 +261,7 @@ class PPHPredictor:
             range(0, n, batch_size), desc="predict", disable=not progress, leave=False
         ):
             sl = slice(start, start + batch_size)
-            x = torch.from_numpy(crops[sl]).to(dev).permute(0, 3, 1, 2).float() / 255.0
+            x = image_tensor(crops[sl], dev)
             out = self.net(x, torch.from_numpy(class_mask[sl]).to(dev))
             kp2n.append(out.keypoints_2d.float().cpu().numpy())
             kp3n.append(out.keypoints_3d.float().cpu().numpy())

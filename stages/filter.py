@@ -79,7 +79,8 @@ def command(
 
     def merge_parts(shard: distributed.Shard) -> None:
         artifacts.merge_shards(out, "filtered", shard.count, shard.key)
-        report(artifacts.read_filtered(out, unlabeled), artifacts.read_mc(mc, unlabeled, hulls))
+        filtered = artifacts.read_filtered(out, unlabeled, maps=("pseudo_labels",))
+        report(filtered, artifacts.read_mc(mc, unlabeled, hulls))
 
     key = distributed.run_key("filter", as_dict(cfg), [mc, data], **extra)
     distributed.run_sharded(common.shards, key, filter_part, merge_parts)

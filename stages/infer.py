@@ -16,7 +16,7 @@ from typing import Annotated
 
 import typer
 
-from pipeline.data.prepared import load_prepared
+from pipeline.data.prepared import load_unlabeled
 from pipeline.errors import DataError
 from pipeline.nets import build_model
 from pipeline.pseudo.inference import mc_inference
@@ -49,8 +49,7 @@ def command(
 
     def infer_part(shard: distributed.Shard) -> None:
         hulls = build_hulls(cfg.data)
-        prepared = load_prepared(data, hulls)
-        unlabeled = prepared.subset(~prepared.is_labeled)
+        unlabeled = load_unlabeled(data, hulls)
         if len(unlabeled) == 0:
             raise DataError(
                 f"{data}: field is_labeled: no unlabeled sample to pseudo-label (data."

@@ -10,7 +10,7 @@ from typing import Annotated
 
 import typer
 
-from pipeline.data.prepared import load_prepared
+from pipeline.data.prepared import load_unlabeled
 from pipeline.report.summary import build_report, read_metrics, read_pseudo_metrics
 from pipeline.runtime.atomic import atomic_dir, write_text
 from pph import options as opt
@@ -29,11 +29,10 @@ def command(
     names = cfg.recursion_names()
     results = read_metrics(reports, names)
     pseudo = read_pseudo_metrics(reports, names[1:])
-    train = load_prepared(data_dir / "prepared" / "train.parquet", hulls)
     report = build_report(
         results,
         pseudo,
-        train.subset(~train.is_labeled),
+        load_unlabeled(data_dir / "prepared" / "train.parquet", hulls),
         hulls,
         data_dir,
         cfg.data.source,

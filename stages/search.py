@@ -61,7 +61,7 @@ def command(
     def search_part(shard: distributed.Shard) -> None:
         mine = shard.select(unlabeled)
         mc_rows = artifacts.read_mc(mc, mine, hulls)
-        filtered = artifacts.read_filtered(labels, mine)
+        filtered = artifacts.read_filtered(labels, mine, maps=("search_labels",))
         targets = search_targets(
             hulls,
             mine.categories,

@@ -20,6 +20,7 @@ from pipeline.report.gallery import (
     STEPS,
     STRIP_SAMPLES,
     gallery_indices,
+    read_step_artifacts,
     recursion_gallery,
     samples_strip,
 )
@@ -302,11 +303,12 @@ def test_gallery_shows_each_step_of_the_tiny_run(tiny_pipeline):
     train = load_prepared(root / "data/prepared/train.parquet", hulls)
     unlabeled = train.subset(~train.is_labeled)
     scale, n = 2, 5
-    picture = recursion_gallery(hulls, unlabeled, root / "data/r1", n, scale=scale)
+    shown = unlabeled.subset(gallery_indices(len(unlabeled), n))
+    steps = read_step_artifacts(root / "data/r1", shown, hulls)
+    picture = recursion_gallery(hulls, shown, steps, scale=scale)
     tile = unlabeled.images.shape[1] * scale
     assert picture.dtype == np.uint8
     assert picture.shape == (HEADER + 2 + n * (tile + 2), 2 + len(STEPS) * (tile + 2), 3)
-    shown = unlabeled.subset(gallery_indices(len(unlabeled), n))
     mc = read_mc(root / "data/r1/mc", shown, hulls)
     filtered = read_filtered(root / "data/r1/filtered", shown)
     palette = class_palette(hulls.num_classes)
@@ -318,8 +320,7 @@ def test_gallery_shows_each_step_of_the_tiny_run(tiny_pipeline):
             expected = np.repeat(np.repeat(blend.astype(np.uint8), scale, 0), scale, 1)
             np.testing.assert_array_equal(_tile(picture, j, column, tile), expected)
     # the same samples in every recursion: the strip's blocks agree for the same artifacts
-    strip = samples_strip(hulls, unlabeled, {"r1": root / "data/r1", "again": root / "data/r1"},
-                          n, scale=scale)
+    strip = samples_strip(hulls, shown, {"r1": steps, "again": steps}, scale=scale)
     rows = min(n, STRIP_SAMPLES)
     assert strip.shape == (HEADER + 2 + rows * (tile + 2), 2 + 5 * (tile + 2), 3)
     for j in range(rows):

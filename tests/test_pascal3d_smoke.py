@@ -57,7 +57,7 @@ def repo(tmp_path_factory):
 
 
 def _backbone(path) -> dict[str, torch.Tensor]:
-    state = torch.load(path, map_location="cpu", weights_only=False)["model"]
+    state = torch.load(path, map_location="cpu", weights_only=True)["model"]
     return {k: v for k, v in state.items() if k.startswith("backbone.")}
 
 

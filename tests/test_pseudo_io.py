@@ -111,7 +111,7 @@ def part(directory: Path) -> bytes:
 
 
 CASES = [  # (artifact kind, rows, writer, reader)
-    ("mc", mc_rows, write_mc, lambda d, data: read_mc(d, data, HULLS)),
+    ("mc", mc_rows, write_mc, lambda d, data: read_mc(d, data, HULLS, probabilities=True)),
     ("filtered", filtered_rows, write_filtered, read_filtered),
     ("targets", target_rows, write_targets, lambda d, data: read_targets(d, data, HULLS)),
 ]

@@ -7,12 +7,11 @@ replaces ``out`` whole (both files or neither).
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
-from pipeline.data.prepared import CategoryRecords, write_prepared
+from pipeline.data.prepared import write_prepared
 from pipeline.errors import UserError
 from pipeline.hulls import HullSet
 from pipeline.runtime.atomic import atomic_dir
@@ -45,18 +44,6 @@ class PrepareSummary(NamedTuple):
     n_train: int
     n_labeled: int
     n_test: int
-
-
-class _Counted:
-    """Passes records through, counting the labeled samples."""
-
-    def __init__(self, records: Iterable[CategoryRecords]) -> None:
-        self.records, self.n_labeled = records, 0
-
-    def __iter__(self) -> Iterator[CategoryRecords]:
-        for r in self.records:
-            self.n_labeled += int(r.is_labeled.sum())
-            yield r
 
 
 def check_output_dir(out: Path) -> None:
@@ -123,8 +110,7 @@ def prepare_dataset(
         test = pascal3d_chunks(
             hulls, test_scan, image_size, source.bbox_enlarge, None, seed, progress
         )
-    counted = _Counted(train)
     with atomic_dir(out) as tmp:
-        n_train = write_prepared(tmp / "train.parquet", counted, hulls, image_size, name)
-        n_test = write_prepared(tmp / "test.parquet", test, hulls, image_size, name)
-    return PrepareSummary(n_train, counted.n_labeled, n_test)
+        n_train, n_labeled = write_prepared(tmp / "train.parquet", train, hulls, image_size, name)
+        n_test, _ = write_prepared(tmp / "test.parquet", test, hulls, image_size, name)
+    return PrepareSummary(n_train, n_labeled, n_test)

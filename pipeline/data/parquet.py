@@ -106,6 +106,16 @@ def open_table(
             rows.flush()
 
 
+def check_columns(table: pa.Table, required: pa.Schema, where: str) -> None:
+    """Every column of ``required`` is in ``table`` with its type (one-line DataError)."""
+    for fld in required:
+        if fld.name not in table.schema.names:
+            raise DataError(f"{where}: column {fld.name}: missing (expected {fld.type})")
+        have = table.schema.field(fld.name).type
+        if have != fld.type:
+            raise DataError(f"{where}: column {fld.name}: expected type {fld.type}, got {have}")
+
+
 def read_table(
     path: str | Path, schema_name: str, version: int, required: pa.Schema | None = None
 ) -> tuple[pa.Table, dict[str, Any]]:
@@ -132,12 +142,7 @@ def read_table(
             f"{path}: field pph.schema_version: expected {version}, got {got_version or 'none'}"
         )
     if required is not None:
-        for fld in required:
-            if fld.name not in table.schema.names:
-                raise DataError(f"{path}: column {fld.name}: missing (expected {fld.type})")
-            have = table.schema.field(fld.name).type
-            if have != fld.type:
-                raise DataError(f"{path}: column {fld.name}: expected type {fld.type}, got {have}")
+        check_columns(table, required, str(path))
     try:
         extra = json.loads(meta.get(b"pph.extra", b"{}").decode())
     except json.JSONDecodeError:

@@ -99,7 +99,6 @@ __all__ = [
     "pascal3d_chunks",
     "pascal3d_records",
     "plane_visibility",
-    "read_entries",
     "resolve_image_path",
     "scan_pascal3d",
     "segmentation_from_keypoints",
@@ -294,17 +293,6 @@ def _validate_entry(entry: object, i: int, path: Path, n_global: int | None) -> 
     return Pascal3DEntry(
         i, category, image, kp_loc, kp_vis, kp_loc_3d, class_mask, kp_defined, bbox
     )
-
-
-def read_entries(path: str | Path) -> list[Pascal3DEntry]:
-    """Read and validate every entry of a C3DPO PASCAL3D+ JSON file (``G`` from entry 0).
-
-    Holds every entry's global arrays: for a whole split use :func:`scan_pascal3d`."""
-    path = Path(path)
-    entries: list[Pascal3DEntry] = []
-    for i, raw in enumerate(_stream_json(path)):
-        entries.append(_validate_entry(raw, i, path, len(entries[0].kp_vis) if entries else None))
-    return entries
 
 
 def _spans(idx: np.ndarray) -> str:

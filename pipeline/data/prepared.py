@@ -106,10 +106,10 @@ def write_prepared(
     hulls: HullSet,
     image_size: int,
     source: str,
-) -> int:
+) -> tuple[int, int]:
     """Write ``records`` (any iterable, e.g. a generator of chunks) to ``path``, streaming: rows
     are PNG-encoded chunk by chunk and written in row groups, so memory does not grow with the
-    number of samples. Returns the row count; zero rows is an error (nothing is written)."""
+    number of samples. Returns (rows, labeled rows); zero rows is an error (nothing written)."""
     extra = {
         "hulls": hulls.name,
         "hulls_digest": hulls_digest(hulls),
@@ -117,12 +117,14 @@ def write_prepared(
         "categories": list(hulls.category_names),
         "source": source,
     }
+    n_labeled = 0
     with open_table(path, SCHEMA, SCHEMA_NAME, SCHEMA_VERSION, extra) as writer:
         for chunk in records:
             writer.write(records_to_table([chunk]))
+            n_labeled += int(chunk.is_labeled.sum())
         if writer.num_rows == 0:
             raise DataError(f"{path}: no samples to write (expected at least one)")
-    return writer.num_rows
+    return writer.num_rows, n_labeled
 
 
 class PreparedData(NamedTuple):

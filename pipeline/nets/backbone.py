@@ -100,14 +100,17 @@ WEIGHT_URLS = {  # torchvision's IMAGENET1K_V1 files (state_dicts in the layout 
 def _resnet(name: str, weights_path: str | Path | None) -> Backbone:
     net = ResNet(name)
     if weights_path is not None:
-        net.load_state_dict(load_resnet_weights(name, weights_path), strict=True)
+        net.load_state_dict(load_resnet_weights(name, weights_path, net.state_dict()), strict=True)
     stem = nn.Sequential(net.conv1, net.bn1, net.relu, net.maxpool, net.layer1)
     return Backbone([stem, net.layer2, net.layer3], net.stage_channels[:3])
 
 
-def load_resnet_weights(name: str, path: str | Path) -> dict[str, Tensor]:
+def load_resnet_weights(
+    name: str, path: str | Path, expected: dict[str, Tensor]
+) -> dict[str, Tensor]:
     """The ImageNet ``state_dict`` at ``path`` for ResNet ``name``, checked key by key and shape by
-    shape against :class:`ResNet` (torchvision's layout); errors are one line naming the file."""
+    shape against ``expected`` (the :class:`ResNet`'s own ``state_dict``, torchvision's layout);
+    errors are one line naming the file."""
     path = Path(path)
     if not path.is_file():
         raise UserError(
@@ -123,7 +126,6 @@ def load_resnet_weights(name: str, path: str | Path) -> dict[str, Tensor]:
         state = state["state_dict"]
     if not isinstance(state, dict):
         raise UserError(f"{path}: expected a state_dict (a mapping of tensors), got {type(state)}")
-    expected = ResNet(name).state_dict()
     missing = [k for k in expected if k not in state]
     extra = [k for k in state if k not in expected]
     if missing or extra:

@@ -51,6 +51,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from pipeline import UNCERTAIN
+from pipeline.data.parquet import check_columns
 from pipeline.data.png import decode_png
 from pipeline.errors import DataError, UserError
 from pipeline.pseudo.io import FILTERED_SCHEMA, TARGETS_SCHEMA
@@ -121,12 +122,8 @@ class _Rows(NamedTuple):
 
 def _check_table(table: pa.Table, schema: pa.Schema, where: str) -> pa.Table:
     """``table`` restricted to ``schema``'s columns, sorted by sample_id, without nulls."""
+    check_columns(table, schema, where)
     for fld in schema:
-        if fld.name not in table.schema.names:
-            raise DataError(f"{where}: column {fld.name}: missing (expected {fld.type})")
-        have = table.schema.field(fld.name).type
-        if have != fld.type:
-            raise DataError(f"{where}: column {fld.name}: expected type {fld.type}, got {have}")
         if table.column(fld.name).null_count:
             raise DataError(f"{where}: column {fld.name}: null values (expected none)")
     table = table.select(schema.names).combine_chunks()

@@ -102,8 +102,8 @@ class MCRows(NamedTuple):
     keypoints_3d: list[np.ndarray]  # N arrays (k_z, 3) float32: x-y pixels, z depth
     labels: np.ndarray  # (N, H, W) uint8: M, most probable class by mean softmax
     certain: np.ndarray  # (N, H, W) bool: Welch p < alpha
-    p_value: np.ndarray  # (N, H, W) float32 (stored as float16)
-    mean_prob: np.ndarray  # (N, H, W) float32: mean softmax of M (stored as round(x255))
+    p_value: np.ndarray | None  # (N, H, W) float32 (stored as float16); None: not read
+    mean_prob: np.ndarray | None  # (N, H, W) float32: mean softmax of M (round(x255)); None
 
 
 class FilteredRows(NamedTuple):
@@ -111,8 +111,8 @@ class FilteredRows(NamedTuple):
 
     sample_ids: list[str]
     categories: list[str]
-    pseudo_labels: np.ndarray  # (N, H, W) uint8, 255 uncertain: L_E, trains T_S
-    search_labels: np.ndarray  # (N, H, W) uint8: L_E before plane agreement, for the search
+    pseudo_labels: np.ndarray | None  # (N, H, W) uint8, 255 uncertain: L_E, trains T_S
+    search_labels: np.ndarray | None  # (N, H, W) uint8: L_E before plane agreement (search)
     direction: np.ndarray  # (N,) int8: +1 predicted depth, -1 reversed
     plane_visible: list[np.ndarray]  # N arrays (s_z,) bool
     agreement: np.ndarray  # (N, 2) float32: plane agreement, predicted and reversed depth
@@ -284,15 +284,15 @@ def _write(out: Path, kind: str, columns: dict[str, list], extra: dict,
     return write_shard(out, kind, columns, extra, shard.index, shard.count, shard.key)
 
 
-def _aligned_columns(directory: Path, kind: str, data: PreparedData) -> dict[str, list]:
-    """The columns (but sample_id, category) of artifact ``kind``, rows of ``data``'s samples."""
+def _aligned_columns(
+    directory: Path, kind: str, data: PreparedData, names: tuple[str, ...] | None = None
+) -> dict[str, list]:
+    """Columns ``names`` (default: all but sample_id, category) of artifact ``kind``, rows of
+    ``data``'s samples; the other columns are never converted."""
     table, _ = read_artifact(directory, kind)
-    index = align(table, data, directory).tolist()
-    columns = {}
-    for name in SCHEMAS[kind].names[2:]:
-        values = table.column(name).to_pylist()
-        columns[name] = [values[i] for i in index]
-    return columns
+    index = pa.array(align(table, data, directory))
+    names = SCHEMAS[kind].names[2:] if names is None else names
+    return {name: table.column(name).take(index).to_pylist() for name in names}
 
 
 def _per_keypoint(values: list, dim: int, dtype: type, column: str, data: PreparedData,
@@ -327,17 +327,28 @@ def write_mc(out: Path, rows: MCRows, extra: dict, shard: Shard | None = None) -
     return _write(out, "mc", columns, extra, shard)
 
 
-def read_mc(directory: Path, data: PreparedData, hulls: HullSet) -> MCRows:
-    """The ``mc`` artifact in ``directory``, rows of ``data``'s samples in its order."""
-    columns = _aligned_columns(directory, "mc", data)
+def read_mc(
+    directory: Path, data: PreparedData, hulls: HullSet, probabilities: bool = False
+) -> MCRows:
+    """The ``mc`` artifact in ``directory``, rows of ``data``'s samples in its order; the
+    p-value and mean-probability maps (full resolution, nobody downstream reads them) only with
+    ``probabilities``, else None."""
+    names = ("keypoints_2d", "keypoints_3d", "labels_png", "certain_png")
+    if probabilities:
+        names += ("p_value_f16", "mean_prob_png")
+    columns = _aligned_columns(directory, "mc", data, names)
     size = data.images.shape[1]
-    p_value = []
-    for value, sample_id in zip(columns["p_value_f16"], data.sample_ids, strict=True):
-        if len(value) != 2 * size * size:
-            raise DataError(f"{directory}: row {sample_id}: field p_value_f16: expected "
-                            f"{size * size} float16 values, got {len(value) / 2:g}")
-        p_value.append(np.frombuffer(value, "<f2").reshape(size, size))
-    mean_prob = decode_maps(columns["mean_prob_png"], data, "mean_prob_png", directory)
+    p_value = mean_prob = None
+    if probabilities:
+        maps = []
+        for value, sample_id in zip(columns["p_value_f16"], data.sample_ids, strict=True):
+            if len(value) != 2 * size * size:
+                raise DataError(f"{directory}: row {sample_id}: field p_value_f16: expected "
+                                f"{size * size} float16 values, got {len(value) / 2:g}")
+            maps.append(np.frombuffer(value, "<f2").reshape(size, size))
+        p_value = np.asarray(maps, np.float32).reshape(len(data), size, size)
+        mean_prob = decode_maps(columns["mean_prob_png"], data, "mean_prob_png", directory)
+        mean_prob = mean_prob.astype(np.float32) / np.float32(255)
     return MCRows(
         list(data.sample_ids),
         list(data.categories),
@@ -347,8 +358,8 @@ def read_mc(directory: Path, data: PreparedData, hulls: HullSet) -> MCRows:
                       directory),
         decode_maps(columns["labels_png"], data, "labels_png", directory),
         decode_maps(columns["certain_png"], data, "certain_png", directory).astype(bool),
-        np.asarray(p_value, np.float32).reshape(len(data), size, size),
-        mean_prob.astype(np.float32) / np.float32(255),
+        p_value,
+        mean_prob,
     )
 
 
@@ -367,9 +378,24 @@ def write_filtered(out: Path, rows: FilteredRows, extra: dict,
     return _write(out, "filtered", columns, extra, shard)
 
 
-def read_filtered(directory: Path, data: PreparedData) -> FilteredRows:
-    """The ``filtered`` artifact in ``directory``, rows of ``data``'s samples in its order."""
-    columns = _aligned_columns(directory, "filtered", data)
+FILTERED_MAPS = {"pseudo_labels": "pseudo_label_png", "search_labels": "search_label_png"}
+
+
+def read_filtered(
+    directory: Path, data: PreparedData, maps: tuple[str, ...] = tuple(FILTERED_MAPS)
+) -> FilteredRows:
+    """The ``filtered`` artifact in ``directory``, rows of ``data``'s samples in its order; of
+    the two label maps only those named in ``maps`` are decoded (the others are None)."""
+    unknown = set(maps) - set(FILTERED_MAPS)
+    if unknown:
+        raise ValueError(f"read_filtered: unknown maps {sorted(unknown)}")
+    names = ("direction", "plane_visible", "agreement")
+    names += tuple(FILTERED_MAPS[m] for m in maps)
+    columns = _aligned_columns(directory, "filtered", data, names)
+
+    def decoded(field: str) -> np.ndarray | None:
+        column = FILTERED_MAPS[field]
+        return decode_maps(columns[column], data, column, directory) if field in maps else None
     for value, sample_id in zip(columns["agreement"], data.sample_ids, strict=True):
         if len(value) != 2:
             raise DataError(f"{directory}: row {sample_id}: field agreement: expected 2 "
@@ -377,8 +403,8 @@ def read_filtered(directory: Path, data: PreparedData) -> FilteredRows:
     return FilteredRows(
         list(data.sample_ids),
         list(data.categories),
-        decode_maps(columns["pseudo_label_png"], data, "pseudo_label_png", directory),
-        decode_maps(columns["search_label_png"], data, "search_label_png", directory),
+        decoded("pseudo_labels"),
+        decoded("search_labels"),
         np.asarray(columns["direction"], np.int8),
         [np.asarray(v, bool) for v in columns["plane_visible"]],
         np.asarray(columns["agreement"], np.float32).reshape(len(data), 2),
@@ -422,7 +448,7 @@ def read_pseudo_for_training(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Global pseudo-targets ``(N_U, K, 2)`` pixels (NaN outside each sample's category) and
     pseudo-labels ``(N_U, H, W)`` of the ``unlabeled`` samples, in its order."""
-    labels = read_filtered(labels_dir, unlabeled).pseudo_labels
+    labels = read_filtered(labels_dir, unlabeled, maps=("pseudo_labels",)).pseudo_labels
     targets = local_to_global(read_targets(targets_dir, unlabeled, hulls).targets, unlabeled,
                               hulls, 2)
     in_category = hulls.keypoint_category()[None, :] == unlabeled.category_index[:, None]

@@ -74,18 +74,6 @@ def draw_keypoints(
     return big
 
 
-def draw_crosses(
-    big: np.ndarray, keypoints: np.ndarray, scale: int, colour: tuple[int, int, int]
-) -> np.ndarray:
-    """Draw keypoints ``(K, 2)`` (pixels of the image before :func:`draw_keypoints` upscaled
-    it by ``scale``) as crosses on the upscaled ``big``; non-finite ones are skipped."""
-    big = np.ascontiguousarray(big)
-    for x, y in (keypoints + 0.5) * scale - 0.5:
-        if np.isfinite(x) and np.isfinite(y):
-            cv2.drawMarker(big, (round(x), round(y)), colour, cv2.MARKER_CROSS, 6, 1)
-    return big
-
-
 def grid(tiles: list[np.ndarray], columns: int, pad: int = 2) -> np.ndarray:
     """Tile equally-sized RGB images into one picture."""
     if not tiles:

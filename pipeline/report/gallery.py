@@ -93,19 +93,6 @@ def _rows(tiles: list[list[np.ndarray]], headers: Sequence[str]) -> np.ndarray:
     return np.concatenate([heads[:-2], body], axis=0)
 
 
-def _labels_tile(
-    image: np.ndarray, labels: np.ndarray, palette: np.ndarray, scale: int
-) -> np.ndarray:
-    big = cv2.resize(
-        overlay_labels(image, labels, palette, 0.7),
-        None,
-        fx=scale,
-        fy=scale,
-        interpolation=cv2.INTER_NEAREST,
-    )
-    return np.ascontiguousarray(big)
-
-
 def _predicted_planes(
     hulls: HullSet, category: str, keypoints: np.ndarray, depth: np.ndarray, size: int
 ) -> np.ndarray:
@@ -147,79 +134,91 @@ def _search_tile(
 
 
 def step_tiles(
-    hulls: HullSet, shown: PreparedData, steps: StepArtifacts, j: int, scale: int = 3
+    hulls: HullSet,
+    shown: PreparedData,
+    steps: StepArtifacts,
+    j: int,
+    scale: int = 3,
+    columns: Sequence[str] = STEPS,
 ) -> list[np.ndarray]:
-    """The :data:`STEPS` tiles of sample ``j`` of ``shown``."""
+    """The tiles of sample ``j`` of ``shown`` for ``columns`` (names of :data:`STEPS`); only
+    those are drawn."""
     category = shown.categories[j]
     image = shown.images[j]
-    size = image.shape[0]
     palette = class_palette(hulls.num_classes)
     planes = hulls[category].local_planes()
     local = hulls.keypoint_slice(category)
     mc, filtered, targets = steps
-    certain = np.where(mc.certain[j], mc.labels[j], UNCERTAIN).astype(np.uint8)
-    depth = mc.keypoints_3d[j][:, 2] * float(filtered.direction[j])
-    predicted = _predicted_planes(hulls, category, mc.keypoints_2d[j], depth, size)
     every = np.ones(local.stop - local.start, bool)
-    truth = draw_keypoints(
-        overlay_labels(image, shown.segmentation[j], palette, 0.7),
-        shown.keypoints_2d[j, local],
-        shown.defined[j, local],
-        scale,
-        planes,
-        TRUTH_COLOUR,
-        hollow=~shown.visibility[j, local],
-    )
-    return [
-        put_label(_labels_tile(image, np.zeros_like(certain), palette, scale), category),
-        _labels_tile(image, certain, palette, scale),
-        _labels_tile(image, filtered.search_labels[j], palette, scale),
-        _labels_tile(image, filtered.pseudo_labels[j], palette, scale),
-        draw_keypoints(
-            overlay_labels(image, predicted, palette, 0.7),
+
+    def upscaled(labels: np.ndarray | None = None) -> np.ndarray:
+        shown_image = image if labels is None else overlay_labels(image, labels, palette, 0.7)
+        big = cv2.resize(shown_image, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+        return np.ascontiguousarray(big)
+
+    def predicted_planes() -> np.ndarray:
+        depth = mc.keypoints_3d[j][:, 2] * float(filtered.direction[j])
+        labels = _predicted_planes(hulls, category, mc.keypoints_2d[j], depth, image.shape[0])
+        return draw_keypoints(
+            overlay_labels(image, labels, palette, 0.7),
             mc.keypoints_2d[j],
             every,
             scale,
             planes,
             PREDICTION_COLOUR,
+        )
+
+    def truth() -> np.ndarray:
+        return draw_keypoints(
+            overlay_labels(image, shown.segmentation[j], palette, 0.7),
+            shown.keypoints_2d[j, local],
+            shown.defined[j, local],
+            scale,
+            planes,
+            TRUTH_COLOUR,
+            hollow=~shown.visibility[j, local],
+        )
+
+    draw = {
+        "image": lambda: put_label(upscaled(), category),
+        "MC certain": lambda: upscaled(
+            np.where(mc.certain[j], mc.labels[j], UNCERTAIN).astype(np.uint8)
         ),
-        _search_tile(
+        "after visibility": lambda: upscaled(filtered.search_labels[j]),
+        "after agreement": lambda: upscaled(filtered.pseudo_labels[j]),
+        "predicted planes": predicted_planes,
+        "search": lambda: _search_tile(
             image, mc.keypoints_2d[j], targets.targets[j], targets.moved[j], planes, scale
         ),
-        truth,
-    ]
+        "ground truth": truth,
+    }
+    return [draw[name]() for name in columns]
 
 
 def recursion_gallery(
-    hulls: HullSet, unlabeled: PreparedData, recursion_dir: Path, n: int, scale: int = 3
+    hulls: HullSet, shown: PreparedData, steps: StepArtifacts, scale: int = 3
 ) -> np.ndarray:
-    """RGB ``uint8`` picture: :data:`STEPS` for ``n`` samples of ``unlabeled`` (the prepared
-    unlabeled training samples) from the artifacts in ``recursion_dir``."""
-    shown = unlabeled.subset(gallery_indices(len(unlabeled), n))
-    steps = read_step_artifacts(recursion_dir, shown, hulls)
+    """RGB ``uint8`` picture: :data:`STEPS` for every sample of ``shown`` (the
+    :func:`gallery_indices` subset of the unlabeled samples) from its ``steps``."""
     rows = [step_tiles(hulls, shown, steps, j, scale) for j in range(len(shown))]
     return _rows(rows, STEPS)
 
 
 def samples_strip(
-    hulls: HullSet, unlabeled: PreparedData, recursion_dirs: dict[str, Path], n: int, scale: int = 3
+    hulls: HullSet, shown: PreparedData, steps: dict[str, StepArtifacts], scale: int = 3
 ) -> np.ndarray:
-    """The first :data:`STRIP_SAMPLES` gallery samples across recursions: the ground truth,
-    then per recursion its pseudo-label (after agreement) and its search."""
-    picked = gallery_indices(len(unlabeled), n)[:STRIP_SAMPLES]
-    shown = unlabeled.subset(picked)
-    per_recursion = {
-        name: read_step_artifacts(d, shown, hulls) for name, d in recursion_dirs.items()
-    }
+    """The first :data:`STRIP_SAMPLES` samples of ``shown`` across recursions (``steps`` by
+    recursion name): the ground truth, then per recursion its pseudo-label (after agreement)
+    and its search."""
     headers = ["ground truth"] + [
-        f"{name} {step}" for name in per_recursion for step in ("after agreement", "search")
+        f"{name} {step}" for name in steps for step in ("after agreement", "search")
     ]
     rows = []
-    for j in range(len(shown)):
-        row = None
-        for steps in per_recursion.values():
-            tiles = step_tiles(hulls, shown, steps, j, scale)
-            row = [put_label(tiles[-1], shown.categories[j])] if row is None else row
-            row += [tiles[3], tiles[5]]
+    for j in range(min(STRIP_SAMPLES, len(shown))):
+        first = next(iter(steps.values()))
+        (truth,) = step_tiles(hulls, shown, first, j, scale, ("ground truth",))
+        row = [put_label(truth, shown.categories[j])]
+        for recursion in steps.values():
+            row += step_tiles(hulls, shown, recursion, j, scale, ("after agreement", "search"))
         rows.append(row)
     return _rows(rows, headers)

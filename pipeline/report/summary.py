@@ -19,7 +19,12 @@ from pipeline.errors import DataError
 from pipeline.eval.evaluation import METRICS
 from pipeline.hulls import HullSet
 from pipeline.report.figures import encode_png
-from pipeline.report.gallery import recursion_gallery, samples_strip
+from pipeline.report.gallery import (
+    gallery_indices,
+    read_step_artifacts,
+    recursion_gallery,
+    samples_strip,
+)
 from pipeline.report.tables import (
     per_category_table,
     plot_recursions,
@@ -146,13 +151,12 @@ def build_report(
     and ``labeled_fraction`` (the run's data settings) go into the heading."""
     rows = recursion_rows(results)
     galleries = {"recursions.png": plot_recursions(rows)}
-    for name in pseudo:
-        picture = recursion_gallery(hulls, unlabeled, data_dir / name, gallery_samples)
-        galleries[f"{name}.png"] = encode_png(picture)
-    if pseudo:
-        dirs = {name: data_dir / name for name in pseudo}
-        strip = samples_strip(hulls, unlabeled, dirs, gallery_samples)
-        galleries["samples.png"] = encode_png(strip)
+    if pseudo:  # each recursion's artifacts read once, for its gallery and for the strip
+        shown = unlabeled.subset(gallery_indices(len(unlabeled), gallery_samples))
+        steps = {name: read_step_artifacts(data_dir / name, shown, hulls) for name in pseudo}
+        for name, artifacts in steps.items():
+            galleries[f"{name}.png"] = encode_png(recursion_gallery(hulls, shown, artifacts))
+        galleries["samples.png"] = encode_png(samples_strip(hulls, shown, steps))
     heading = f"# PPH results ({source}, {labeled_fraction:.0%} labels, hull set {hulls.name})"
     return ReportFiles(
         recursions_csv=rows_to_csv(rows),
