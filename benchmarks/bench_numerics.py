@@ -9,8 +9,9 @@ workspace's; image size, steps and sample counts are this benchmark's own), in s
   run of ``LONG`` and of ``SHORT`` steps over their difference, so start-up does not count.
 * **bytes**: the SHA-256 of the trained checkpoint when the stage runs pinned, lifted, lifted
   with each of torch's capabilities this CPU offers, and pinned with a shell that asks for
-  other kernels (the pin must win); with ``--emulate CPU`` (``qemu-x86_64 -cpu CPU``, e.g.
-  ``Haswell-v4`` or ``EPYC-Rome``: a CPU without AVX-512) also pinned on the emulated CPU.
+  other kernels (the pin must win), and of an MC-dropout ``infer`` run of the pinned model;
+  with ``--emulate CPU[,CPU...]`` (``qemu-x86_64 -cpu CPU``, e.g. ``Haswell-v4`` (Intel) or
+  ``EPYC-Rome`` (AMD): CPUs without AVX-512) both also pinned on each emulated CPU.
 
 Run as ``python -m benchmarks.bench_numerics [--quick] [--repeats N] [--emulate CPU]``;
 writes ``reports/bench/numerics.json``.
@@ -115,6 +116,36 @@ def train(
     return seconds, hashlib.sha256(out.read_bytes()).hexdigest()
 
 
+def infer(tmp: Path, data: Path, model: Path, tag: str, env: dict[str, str], wrapper=()) -> str:
+    """SHA-256 over the files of one ``infer -r r1`` run (8 dropout passes) of ``model``."""
+    out = tmp / tag / "mc"
+    sets = (*DATA_SETS, "data.image_size=32", "infer.n_dropout=8")
+    cmd = [
+        *wrapper,
+        *_cli(
+            "infer",
+            "-r",
+            "r1",
+            "--no-progress",
+            "--model",
+            str(model),
+            "--data",
+            str(data),
+            "--out",
+            str(out),
+            params=tmp / SETTINGS,
+            sets=sets,
+        ),
+    ]
+    res = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise SystemExit(f"bench_numerics: infer {tag} failed:\n{res.stderr[-2000:]}")
+    digest = hashlib.sha256()
+    for f in sorted(p for p in out.rglob("*") if p.is_file()):
+        digest.update(f.relative_to(out).as_posix().encode() + f.read_bytes())
+    return digest.hexdigest()
+
+
 def cost(tmp: Path, data: Path, repeats: int) -> dict:
     per_step: dict[str, list[float]] = {"avx2": [], "native": []}
     for _ in range(repeats):
@@ -137,6 +168,8 @@ def digests(tmp: Path, data: Path, emulate: str | None) -> dict[str, str]:
         return train(tmp, data, tag, 2, 32, 4, _env(mode, extra), wrapper)[1]
 
     out = {"pinned": run("pinned", "avx2")}
+    model = tmp / "pinned" / "model.pt"
+    out["infer, pinned"] = infer(tmp, data, model, "infer-pinned", _env("avx2"))
     out["native"] = run("native", "native")
     for cap in CAPABILITIES:
         out[f"native, ATEN_CPU_CAPABILITY={cap}"] = run(
@@ -144,17 +177,16 @@ def digests(tmp: Path, data: Path, emulate: str | None) -> dict[str, str]:
         )
     shell = {"ATEN_CPU_CAPABILITY": "avx512", "MKL_CBWR": "AUTO", "ONEDNN_MAX_CPU_ISA": "ALL"}
     out["pinned, shell asks for AVX-512"] = run("pinned-shell", "avx2", shell)
-    if emulate:
-        qemu = shutil.which("qemu-x86_64")
-        if qemu is None:
-            raise SystemExit(
-                "bench_numerics: --emulate needs qemu-x86_64 (apt-get install qemu-user)"
-            )
-        out[f"pinned, emulated {emulate}"] = run(
-            "emulated", "avx2", wrapper=(qemu, "-cpu", emulate)
+    qemu = shutil.which("qemu-x86_64")
+    if emulate and qemu is None:
+        raise SystemExit("bench_numerics: --emulate needs qemu-x86_64 (apt-get install qemu-user)")
+    for cpu in filter(None, (emulate or "").split(",")):
+        out[f"pinned, emulated {cpu}"] = run(f"emulated-{cpu}", "avx2", wrapper=(qemu, "-cpu", cpu))
+        out[f"infer, pinned, emulated {cpu}"] = infer(
+            tmp, data, model, f"infer-emulated-{cpu}", _env("avx2"), (qemu, "-cpu", cpu)
         )
-        out[f"native, emulated {emulate}"] = run(
-            "emulated-native", "native", wrapper=(qemu, "-cpu", emulate)
+        out[f"native, emulated {cpu}"] = run(
+            f"emulated-native-{cpu}", "native", wrapper=(qemu, "-cpu", cpu)
         )
     return out
 
@@ -182,6 +214,9 @@ def run(quick: bool = False, repeats: int = 3, emulate: str | None = None) -> di
         "torch_native_capability": native_capability,
         "digests": hashes,
         "pinned_matches": sorted(k for k, v in hashes.items() if v == hashes["pinned"]),
+        "infer_pinned_matches": sorted(
+            k for k, v in hashes.items() if v == hashes["infer, pinned"]
+        ),
         **timing,
     }
 
@@ -191,7 +226,7 @@ def show(result: dict) -> None:
     hashes = result["digests"]
     print(f"  CPU: {result['cpu']} (torch native capability {result['torch_native_capability']})")
     for key, value in hashes.items():
-        same = "= pinned" if value == hashes["pinned"] else ""
+        same = "= pinned" if value in (hashes["pinned"], hashes["infer, pinned"]) else ""
         print(f"  {key:42s} {value[:16]} {same}")
     med = result["median_seconds_per_step"]
     print(
@@ -202,7 +237,9 @@ def show(result: dict) -> None:
 
 def _options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--emulate", metavar="CPU", help="also run pinned under qemu -cpu CPU")
+    parser.add_argument(
+        "--emulate", metavar="CPU", help="also run under qemu -cpu CPU (comma-separated list)"
+    )
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -19,6 +19,8 @@ import math
 import torch
 from torch import Tensor
 
+from pipeline.ops import portable
+
 # Below this squared angle the Rodrigues coefficients use their Taylor series (error < 1e-15).
 _SMALL_ANGLE_SQ = 1e-4
 
@@ -64,7 +66,7 @@ def so3_exp_map(log_rot: Tensor) -> Tensor:
         )
     theta_sq = (log_rot * log_rot).sum(-1)  # (...)
     small = theta_sq < _SMALL_ANGLE_SQ
-    theta = torch.where(small, torch.ones_like(theta_sq), theta_sq).sqrt()  # safe: >= 1e-2
+    theta = portable.sqrt(torch.where(small, torch.ones_like(theta_sq), theta_sq))  # >= 1e-2
     fac1_exact = torch.sin(theta) / theta
     fac2_exact = 2.0 * torch.sin(0.5 * theta) ** 2 / (theta * theta)
     fac1_series = 1.0 - theta_sq / 6.0 + theta_sq * theta_sq / 120.0

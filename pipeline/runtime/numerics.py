@@ -25,7 +25,7 @@ MODES = ("avx2", "native")
 # Each switch, with the library it steers (the value is what an AVX2-only machine picks itself).
 AVX2_ENV: dict[str, str] = {
     "ATEN_CPU_CAPABILITY": "avx2",  # torch's own vectorised kernels (ATen dispatch)
-    "MKL_CBWR": "AVX2",  # MKL (torch's BLAS): conditional numerical reproducibility, AVX2 path
+    "MKL_CBWR": "COMPATIBLE",  # MKL (BLAS, LAPACK, VML): code paths independent of the CPU vendor
     "MKL_ENABLE_INSTRUCTIONS": "AVX2",  # MKL's instruction-set cap (CBWR implies it)
     "ONEDNN_MAX_CPU_ISA": "AVX2",  # oneDNN (torch's convolutions): JIT code up to AVX2
     "NPY_DISABLE_CPU_FEATURES": "X86_V4,AVX512_ICL,AVX512_SPR",  # numpy's SIMD dispatch

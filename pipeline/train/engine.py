@@ -28,6 +28,7 @@ from tqdm import tqdm
 
 from pipeline.nets import PPHNet
 from pipeline.train.losses import Criterion, LossWeights, Targets, check_finite, weighted_total
+from pipeline.train.optim import PortableAdamW
 
 
 class TrainSet(NamedTuple):
@@ -138,9 +139,13 @@ def lr_at(args: TrainArgs, epoch: int) -> float:
 
 
 def make_optimizer(model: PPHNet, args: TrainArgs) -> torch.optim.Optimizer:
-    """AdamW over the trainable parameters (a frozen backbone's are left out)."""
+    """AdamW over the trainable parameters (a frozen backbone's are left out).
+
+    :class:`~pipeline.train.optim.PortableAdamW`: torch's update with a root whose bits do not
+    depend on the CPU vendor (docs/numerics.md).
+    """
     params = [p for p in model.parameters() if p.requires_grad]
-    return torch.optim.AdamW(params, lr=args.lr, weight_decay=args.weight_decay)
+    return PortableAdamW(params, lr=args.lr, weight_decay=args.weight_decay)
 
 
 EpochCallback = Callable[[int, dict[str, float]], None]
@@ -313,23 +318,31 @@ def mc_predict(
     if len(images) == 0:  # e.g. a shard without batches
         n_keypoints, size = class_mask.shape[1], images.shape[1]
         empty = np.zeros((0, size, size), np.float32)
-        return MCPredictions(np.zeros((0, n_keypoints, 2), np.float32),
-                             np.zeros((0, n_keypoints, 3), np.float32),
-                             empty.astype(np.uint8), empty.astype(bool), empty, empty)
+        return MCPredictions(
+            np.zeros((0, n_keypoints, 2), np.float32),
+            np.zeros((0, n_keypoints, 3), np.float32),
+            empty.astype(np.uint8),
+            empty.astype(bool),
+            empty,
+            empty,
+        )
     model.eval()
     model.set_mc_dropout(True)
     chunks: dict[str, list] = {k: [] for k in MCPredictions._fields}
     size = images.shape[1]
     starts = range(0, len(images), batch_size)
     if batch_index is not None and len(batch_index) != len(starts):
-        raise ValueError(f"mc_predict: batch_index has {len(batch_index)} entries for "
-                         f"{len(starts)} batches")
+        raise ValueError(
+            f"mc_predict: batch_index has {len(batch_index)} entries for {len(starts)} batches"
+        )
     try:
-        for j, start in enumerate(tqdm(starts, desc="mc-dropout", disable=not progress,
-                                       leave=False)):
+        for j, start in enumerate(
+            tqdm(starts, desc="mc-dropout", disable=not progress, leave=False)
+        ):
             if seed is not None:
-                torch.manual_seed(mc_batch_seed(seed, j if batch_index is None
-                                                else int(batch_index[j])))
+                torch.manual_seed(
+                    mc_batch_seed(seed, j if batch_index is None else int(batch_index[j]))
+                )
             rows = slice(start, start + batch_size)
             batch = image_tensor(images[rows], torch_device)
             feats = model.forward_features(batch)
@@ -339,11 +352,15 @@ def mc_predict(
             mc = mc_certainty(logits.transpose(0, 1).float().cpu(), alpha)  # native stride 4
             mean_prob = logits.float().softmax(dim=2).mean(0)  # (B, S, h, w)
             full_prob = torch.nn.functional.interpolate(
-                mean_prob, size=(size, size), mode="bilinear", align_corners=False)
+                mean_prob, size=(size, size), mode="bilinear", align_corners=False
+            )
             best, labels = full_prob.max(dim=1)  # (B, H, W)
             p_full = torch.nn.functional.interpolate(
-                torch.from_numpy(mc.p_value)[:, None], size=(size, size), mode="bilinear",
-                align_corners=False)[:, 0]
+                torch.from_numpy(mc.p_value)[:, None],
+                size=(size, size),
+                mode="bilinear",
+                align_corners=False,
+            )[:, 0]
             native = torch.from_numpy(mc.labels.astype(np.int64))[:, None].float()
             native = torch.nn.functional.interpolate(native, size=(size, size), mode="nearest")
             same = labels.cpu() == native[:, 0].long()

@@ -43,6 +43,7 @@ from torch import Tensor
 
 from pipeline import UNCERTAIN
 from pipeline.nets.model import PPHOutputs
+from pipeline.ops import portable
 
 # Which weight of LossWeights multiplies which term.
 TERM_WEIGHTS = {
