@@ -259,6 +259,21 @@ def test_plain_conv_ablation_and_coordinates():
     assert model(images, class_mask).segmentation_logits.shape == (B, S, SIZE, SIZE)
 
 
+def test_coordconv_equals_a_convolution_of_the_concatenated_coordinates():
+    """Slow reference: Conv2d over [x, coordinates], as the module's docstring defines it."""
+    torch.manual_seed(0)
+    layer = CoordConv2d(5, 7).double()
+    x = torch.randn(3, 5, 6, 9, dtype=torch.float64, requires_grad=True)
+    reference = layer.conv(torch.cat((x, coordinate_channels(x)), dim=1))
+    out = layer(x)
+    torch.testing.assert_close(out, reference)
+    g = torch.randn_like(out)
+    grads = torch.autograd.grad(out, (x, layer.conv.weight, layer.conv.bias), g)
+    ref_grads = torch.autograd.grad(reference, (x, layer.conv.weight, layer.conv.bias), g)
+    for a, b in zip(grads, ref_grads, strict=True):
+        torch.testing.assert_close(a, b)
+
+
 def test_sine_position_encoding_shape_and_range():
     pos = sine_position_encoding(3, 4, 16, dtype=torch.float32, device=torch.device("cpu"))
     assert pos.shape == (12, 16)

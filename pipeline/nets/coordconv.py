@@ -3,11 +3,18 @@
 Two channels holding the pixel-centre coordinates, normalised to [-1, 1] (x from left to right,
 y from top to bottom), are concatenated to the input before the convolution. With
 ``with_coords=False`` the module is a plain convolution (for the ablation).
+
+The convolution is linear, so the coordinate channels' share of it is the same map for every
+image of a batch: :class:`CoordConv2d` convolves the features with the weight's feature slice
+and adds the coordinate slice's response, computed once per call on one image, instead of
+copying two more channels onto every image (the same function; the sums are grouped in
+another order, so the last bits differ from a convolution of the concatenation).
 """
 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 
@@ -47,6 +54,10 @@ class CoordConv2d(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         """Args: x ``(B, C_in, H, W)``. Returns ``(B, C_out, H, W)``."""
-        if self.with_coords:
-            x = torch.cat((x, coordinate_channels(x)), dim=1)
-        return self.conv(x)
+        if not self.with_coords:
+            return self.conv(x)
+        n_in = x.shape[1]
+        weight, pad = self.conv.weight, self.conv.padding
+        coords = coordinate_channels(x[:1])  # (1, 2, H, W)
+        coord_term = F.conv2d(coords, weight[:, n_in:], self.conv.bias, padding=pad)
+        return F.conv2d(x, weight[:, :n_in], None, padding=pad).add_(coord_term)

@@ -11,7 +11,8 @@ ends at stride 4; a 1 x 1 classifier and bilinear x4 upsampling. A residual bloc
 ``coordconv=False``) and a 1 x 1 conv shortcut when the channel count changes (no normalisation,
 as in the paper's figure).
 
-Dropout (probability ``p_D``, element-wise) follows every residual block. It is active in training
+Dropout (probability ``p_D``, element-wise, :mod:`pipeline.nets.dropout`) follows every
+residual block. It is active in training
 mode and, for Monte Carlo dropout, also in eval mode after ``set_mc_dropout(True)``; the rest of the
 network is unaffected. Dropout masks are drawn independently for every batch element, so N_D
 Monte Carlo passes can run as one call on features repeated N_D times along the batch dimension.
@@ -19,10 +20,12 @@ Monte Carlo passes can run as one call on features repeated N_D times along the 
 
 from __future__ import annotations
 
+import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from pipeline.nets.coordconv import CoordConv2d
+from pipeline.nets.dropout import dropout
 
 
 class ResidualBlock(nn.Module):
@@ -85,8 +88,8 @@ class SegmentationDecoder(nn.Module):
         """Keep dropout active in eval mode (Monte Carlo dropout) or return to the usual rule."""
         self.mc_dropout = bool(enabled)
 
-    def _drop(self, x: Tensor) -> Tensor:
-        return F.dropout(x, self.dropout, training=self.training or self.mc_dropout)
+    def _drop(self, x: Tensor, copies: int = 1) -> Tensor:
+        return dropout(x, self.dropout, self.training or self.mc_dropout, copies)
 
     def forward(self, features: list[Tensor], upsample: bool = True) -> Tensor:
         """Args: features ``[f4 (B, c4, H/4, W/4), f8, f16]``; ``upsample=False`` returns the
@@ -96,38 +99,44 @@ class SegmentationDecoder(nn.Module):
             logits ``(B, S, H, W)`` with ``H = 4 * H/4`` (or ``(B, S, H/4, W/4)``).
         """
         f4, f8, f16 = features
-        return self._decode(self.input_block(f16),
-                            [self.skip_blocks[0](f8), self.skip_blocks[1](f4)], upsample)
+        return self._decode(
+            self.input_block(f16), [self.skip_blocks[0](f8), self.skip_blocks[1](f4)], upsample
+        )
 
     def forward_mc(self, features: list[Tensor], n_samples: int, upsample: bool = True) -> Tensor:
         """``n_samples`` stochastic passes in one batched call (Monte Carlo dropout).
 
         The blocks in front of a dropout (the input block on ``f16`` and the skip blocks) are
-        deterministic, so they run once per image; their outputs are repeated ``n_samples``
-        times along the batch and everything from the first dropout on runs per pass, each with
-        its own masks. Equal in distribution to ``n_samples`` calls of :meth:`forward`.
+        deterministic, so they run once per image; the first dropout on each of their outputs
+        repeats it ``n_samples`` times along the batch (without a separate copy) and everything
+        from there on runs per pass, each with its own masks. Equal in distribution to
+        ``n_samples`` calls of :meth:`forward`.
 
         Returns:
             logits ``(n_samples, B, S, H, W)`` (native stride 4 with ``upsample=False``).
         """
         f4, f8, f16 = features
         b = f16.shape[0]
-
-        def rep(x: Tensor) -> Tensor:
-            return x.repeat(n_samples, 1, 1, 1)
-
-        x = rep(self.input_block(f16))
-        skips = [rep(self.skip_blocks[0](f8)), rep(self.skip_blocks[1](f4))]
-        logits = self._decode(x, skips, upsample)
+        # channels-last: about 10 % faster convolutions and upsampling on the N_D copies
+        x = self.input_block(f16).contiguous(memory_format=torch.channels_last)
+        skips = [
+            block(f).contiguous(memory_format=torch.channels_last)
+            for block, f in zip(self.skip_blocks, (f8, f4), strict=True)
+        ]
+        logits = self._decode(x, skips, upsample, copies=n_samples)
         return logits.view(n_samples, b, *logits.shape[1:])
 
-    def _decode(self, x: Tensor, skips: list[Tensor], upsample: bool) -> Tensor:
-        x = self._drop(x)  # (B, C, H/16, W/16)
+    def _decode(self, x: Tensor, skips: list[Tensor], upsample: bool, copies: int = 1) -> Tensor:
+        # the first dropout on each input repeats it ``copies`` times (Monte Carlo passes)
+        x = self._drop(x, copies)  # (copies * B, C, H/16, W/16)
         for skip, merge_block in zip(skips, self.merge_blocks, strict=True):
             x = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False)
-            x = x + self._drop(skip)
-            x = self._drop(merge_block(x))  # (B, C, H/8, W/8) then (B, C, H/4, W/4)
+            x = x + self._drop(skip, copies)
+            x = self._drop(merge_block(x))  # (., C, H/8, W/8) then (., C, H/4, W/4)
         logits = self.classifier(x)  # (B, S, H/4, W/4)
         if not upsample:
             return logits
+        # channels-last (classes innermost in memory): the bilinear kernel and a per-pixel
+        # softmax over the classes (the loss) both run about twice as fast on this layout
+        logits = logits.contiguous(memory_format=torch.channels_last)
         return F.interpolate(logits, scale_factor=4, mode="bilinear", align_corners=False)

@@ -100,7 +100,7 @@ def pseudo_huber(dist_sq: Tensor, scale: float) -> Tensor:
         ``(...)`` losses (~ ``d2 / (2 s)`` for ``d << s``, ~ ``d`` for ``d >> s``).
     """
     inside = (1.0 + dist_sq.clamp_min(0.0) / (scale * scale)).clamp_min(0.0) + 1e-4
-    return (inside.sqrt() - 1.0) * scale
+    return (portable.sqrt(inside) - 1.0) * scale
 
 
 def masked_mean(values: Tensor, mask: Tensor) -> Tensor:
@@ -148,8 +148,10 @@ class Criterion:
         labeled = targets.is_labeled[:, None]  # (B, 1)
         terms["loss_2d_labeled"] = self.loss_2d(outputs, targets, targets.target_mask & labeled)
         terms["loss_2d_unlabeled"] = self.loss_2d(outputs, targets, targets.target_mask & ~labeled)
-        terms["loss_seg_labeled"] = self.loss_seg(outputs, targets, targets.is_labeled)
-        terms["loss_seg_unlabeled"] = self.loss_seg(outputs, targets, ~targets.is_labeled)
+        pixels = self.seg_pixel_losses(outputs, targets)
+        like = outputs.keypoints_2d
+        terms["loss_seg_labeled"] = self.loss_seg(pixels, targets, targets.is_labeled, like)
+        terms["loss_seg_unlabeled"] = self.loss_seg(pixels, targets, ~targets.is_labeled, like)
         terms["loss_reproj"] = self.loss_reproj(outputs, targets)
         terms["loss_canon"] = self.loss_canon(outputs, targets)
         return terms
@@ -160,11 +162,15 @@ class Criterion:
         l1 = (outputs.keypoints_2d - target).abs().sum(-1)  # (B, K)
         return masked_mean(l1, mask)
 
-    def loss_seg(self, outputs: PPHOutputs, targets: Targets, samples: Tensor) -> Tensor:
-        """Cross-entropy over the non-ignored pixels of ``samples (B,)``."""
+    def seg_pixel_losses(self, outputs: PPHOutputs, targets: Targets) -> Tensor | None:
+        """Per-pixel cross-entropy ``(B, H, W)`` of the whole batch (0 where ignored), or None.
+
+        One call for the batch: selecting the labeled or unlabeled samples' full-resolution
+        logits first would copy them, and their gradient would be scattered back, per term.
+        """
         logits = outputs.segmentation_logits
         if logits is None or targets.segmentation is None:
-            return outputs.keypoints_2d.new_zeros(())
+            return None
         labels = targets.segmentation
         if labels.shape != (logits.shape[0], *logits.shape[2:]):
             raise ValueError(
@@ -176,9 +182,24 @@ class Criterion:
             raise ValueError(
                 f"Targets.segmentation: labels must be in [0, {num_classes}) or {UNCERTAIN}"
             )
-        logits, labels = logits[samples], labels[samples].long()  # (b, S, H, W), (b, H, W)
-        total = F.cross_entropy(logits, labels, ignore_index=UNCERTAIN, reduction="sum")
-        count = (labels != UNCERTAIN).sum().clamp_min(1)
+        # pixels as rows, classes as columns: a view of the decoder's channels-last logits
+        rows = logits.permute(0, 2, 3, 1).reshape(-1, num_classes)
+        losses = F.cross_entropy(
+            rows, labels.reshape(-1).long(), ignore_index=UNCERTAIN, reduction="none"
+        )
+        return losses.view(labels.shape)
+
+    def loss_seg(
+        self, pixel_losses: Tensor | None, targets: Targets, samples: Tensor, like: Tensor
+    ) -> Tensor:
+        """Cross-entropy averaged over the non-ignored pixels of ``samples (B,)``.
+
+        ``pixel_losses``: :meth:`seg_pixel_losses` (None gives 0, of ``like``'s dtype).
+        """
+        if pixel_losses is None:
+            return like.new_zeros(())
+        total = pixel_losses[samples].sum()  # (b, H, W) selected: small, no logits copied
+        count = (targets.segmentation[samples] != UNCERTAIN).sum().clamp_min(1)
         return total / count.to(total.dtype)
 
     def loss_reproj(self, outputs: PPHOutputs, targets: Targets) -> Tensor:

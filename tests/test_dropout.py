@@ -1,0 +1,135 @@
+"""Dropout from 16 random bits (pipeline.nets.dropout) and MC inference against per-pass passes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from pipeline.nets import build_model
+from pipeline.nets import dropout as dropout_module
+from pipeline.nets.dropout import LEVELS, dropout, keep_threshold, random_bits
+from pipeline.pseudo.mc import mc_certainty
+from tests.test_nets import make_batch, tiny_args
+
+
+def reference_dropout(x: torch.Tensor, bits: torch.Tensor, p: float) -> torch.Tensor:
+    """Slow reference: element by element, keep when the 16-bit pattern is below the count."""
+    keep = keep_threshold(p)
+    scale = np.float32(LEVELS / keep)  # float32 arithmetic, as the tensor's
+    flat_x, flat_bits = x.flatten().numpy(), bits.flatten().tolist()
+    out = [
+        v * scale if b + LEVELS // 2 < keep else 0.0 for v, b in zip(flat_x, flat_bits, strict=True)
+    ]
+    return torch.tensor(np.array(out, np.float32)).view(bits.shape)
+
+
+def test_matches_the_element_wise_reference_for_the_same_draws():
+    x = torch.randn(3, 4, 5, 6)
+    for p, copies in ((0.2, 1), (0.5, 3), (0.05, 2)):
+        torch.manual_seed(7)
+        out = dropout(x, p, copies=copies)
+        torch.manual_seed(7)
+        bits = random_bits((copies, *x.shape), x.device)
+        expected = reference_dropout(x.expand(copies, *x.shape).contiguous(), bits, p)
+        torch.testing.assert_close(out, expected.view(copies * 3, 4, 5, 6), rtol=0, atol=0)
+
+
+def test_keep_rate_scale_and_independence():
+    torch.manual_seed(0)
+    x = torch.ones(2, 500_000)
+    out = dropout(x, 0.2, copies=2)  # (4, 500000): two copies of two rows
+    kept = out != 0
+    assert abs(kept.float().mean().item() - 0.8) < 2e-3
+    assert torch.allclose(out[kept], torch.tensor(LEVELS / keep_threshold(0.2)))
+    assert abs(out.mean().item() - 1.0) < 5e-3  # expectation preserved
+    # the copies' masks and the rows' masks are independent: agreement as for independent coins
+    for a, b in ((0, 2), (0, 1)):
+        agree = (kept[a] == kept[b]).float().mean().item()
+        assert abs(agree - (0.8**2 + 0.2**2)) < 3e-3
+    assert keep_threshold(0.2) / LEVELS == pytest.approx(0.8, abs=2**-17)
+
+
+def test_channels_last_input_gets_its_masks_in_its_own_memory_order():
+    x = torch.randn(2, 3, 4, 5)
+    torch.manual_seed(2)
+    plain = dropout(x, 0.4, copies=2)
+    torch.manual_seed(2)
+    last = dropout(x.contiguous(memory_format=torch.channels_last), 0.4, copies=2)
+    assert last.is_contiguous(memory_format=torch.channels_last)
+    # the same draws, laid out in each input's memory order: the k-th kept element in memory
+    assert torch.equal((last != 0).permute(0, 2, 3, 1).flatten(), (plain != 0).flatten())
+
+
+def test_bits_are_uniform_over_all_16_bit_patterns():
+    torch.manual_seed(1)
+    bits = random_bits((1 << 20,), torch.device("cpu")).numpy().astype(np.int64) + 32768
+    counts = np.bincount(bits >> 12, minlength=16)  # the top 4 bits of each pattern
+    assert counts.min() > 0.97 * len(bits) / 16 and counts.max() < 1.03 * len(bits) / 16
+    assert abs(((bits & 1).mean()) - 0.5) < 3e-3  # the lowest bit too
+
+
+def test_inactive_zero_and_gradient():
+    x = torch.randn(4, 3, requires_grad=True)
+    assert dropout(x, 0.3, active=False) is x
+    assert dropout(x, 0.0) is x
+    torch.testing.assert_close(dropout(x, 0.3, active=False, copies=2), x.repeat(2, 1))
+    torch.manual_seed(3)
+    out = dropout(x, 0.3)
+    out.sum().backward()
+    torch.testing.assert_close(x.grad, (out != 0).float() * (LEVELS / keep_threshold(0.3)))
+    with pytest.raises(ValueError, match="dropout probability"):
+        dropout(x, 1.0)
+    with pytest.raises(ValueError, match="copies"):
+        dropout(x, 0.1, copies=0)
+
+
+def _per_pass_reference(decoder, features, draws, n_passes):
+    """T_S run pass by pass with the masks segment_mc drew (NCHW, one image batch per pass)."""
+    f4, f8, f16 = features
+    p = decoder.dropout
+    keep = keep_threshold(p)
+    b = f16.shape[0]
+
+    def drop(x, bits):
+        return torch.where(bits < keep - LEVELS // 2, x * (LEVELS / keep), 0.0)
+
+    passes = []
+    for i in range(n_passes):
+        rows = slice(i * b, (i + 1) * b)
+        x = drop(decoder.input_block(f16), draws[0][i])
+        for level, (block, f) in enumerate(zip(decoder.skip_blocks, (f8, f4), strict=True)):
+            x = F.interpolate(x, size=f.shape[-2:], mode="bilinear", align_corners=False)
+            x = x + drop(block(f), draws[1 + 2 * level][i])
+            x = drop(decoder.merge_blocks[level](x), draws[2 + 2 * level][0, rows])
+        passes.append(decoder.classifier(x))
+    return torch.stack(passes)
+
+
+def test_mc_passes_equal_separate_passes_with_the_same_masks(monkeypatch):
+    torch.manual_seed(0)
+    model = build_model(tiny_args(seg_dropout=0.3)).eval()
+    images, _, _ = make_batch()
+    draws = []
+
+    def recording(shape, device, strides=None):
+        bits = random_bits(shape, device, strides)
+        draws.append(bits)
+        return bits
+
+    monkeypatch.setattr(dropout_module, "random_bits", recording)
+    n = 12
+    with torch.no_grad():
+        features = model.forward_features(images)
+        model.set_mc_dropout(True)
+        torch.manual_seed(5)
+        fast = model.segment_mc(features, n, full_resolution=False)
+        assert len(draws) == 5
+        reference = _per_pass_reference(model.segmentation, features, draws, n)
+    torch.testing.assert_close(fast, reference, rtol=1e-5, atol=1e-5)
+    ours = mc_certainty(fast.transpose(0, 1), 0.05)
+    ref = mc_certainty(reference.transpose(0, 1), 0.05)
+    assert 0.05 < ours.certain.mean() < 0.95  # a test with both kinds of pixel
+    np.testing.assert_array_equal(ours.certain, ref.certain)
+    np.testing.assert_array_equal(ours.labels, ref.labels)
