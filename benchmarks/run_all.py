@@ -20,6 +20,7 @@ BENCHES = (
     "bench_search",
     "bench_infer",
     "bench_numerics",
+    "bench_train",
     "bench_recursion",
 )
 

@@ -4,8 +4,10 @@ torch, MKL, oneDNN, numpy, OpenBLAS, OpenCV and numba each pick their float kern
 they find (AVX-512 here, AVX2 there), and kernels of different vector widths sum in different
 orders, so a run's weights and metrics differ in the last bits between machines and those bits
 grow through training. :func:`pin_cpu_numerics` caps every one of them at AVX2 through the
-switch each library documents, before any of them is loaded; the thread count of torch's pool
-is the stage's ``train.num_threads`` (its reductions split work by thread count).
+switch each library documents, before any of them is loaded, and puts MKL on its code paths
+that do not depend on the CPU vendor (``MKL_CBWR=COMPATIBLE``; its square root still does, so
+the model takes roots from :mod:`pipeline.ops.portable`); the thread count of torch's pool is
+the stage's ``train.num_threads`` (its reductions split work by thread count).
 
 Every ``python -m pph`` command calls it first. ``PPH_NUMERICS=native`` lifts the pin
 (each library's fastest kernels for this machine; results are then only reproducible on this
