@@ -78,6 +78,18 @@ def test_adamw_state_loads_from_torch_and_resumes_identically():
     opt = PortableAdamW(net.parameters(), lr=1e-2)
     opt.load_state_dict(ref_opt.state_dict())
     assert set(opt.state[next(net.parameters())]) == {"step", "exp_avg", "exp_avg_sq"}
+    # and continues as torch's would (its tensor step read as a number)
+    ref_net, ref_opt = _train(lambda p: torch.optim.AdamW(p, lr=1e-2), steps=3)
+    net.load_state_dict(ref_net.state_dict())
+    g = torch.Generator().manual_seed(9)
+    x = torch.randn(8, 6, generator=g)
+    for model, optimizer in ((net, opt), (ref_net, ref_opt)):
+        optimizer.zero_grad()
+        model(x).pow(2).mean().backward()
+        optimizer.step()
+    assert opt.state[next(net.parameters())]["step"] == 4
+    for a, b in zip(net.parameters(), ref_net.parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
     # a run resumed from our own state continues exactly as an uninterrupted one
     full, _ = _train(lambda p: PortableAdamW(p, lr=1e-2), steps=6)
     half, half_opt = _train(lambda p: PortableAdamW(p, lr=1e-2), steps=3)

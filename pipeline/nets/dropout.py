@@ -15,6 +15,8 @@ blocks in front of the first dropout).
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 
@@ -37,9 +39,7 @@ def random_bits(
     ``strides``: the layout (of a dense tensor of ``shape``, e.g. channels-last) in which the
     patterns are laid out in draw order; default row-major.
     """
-    n = 1
-    for s in shape:
-        n *= s
+    n = math.prod(shape)
     words = torch.randint(-(2**63), 2**63 - 1, ((n + 3) // 4,), dtype=torch.int64, device=device)
     flat = words.view(torch.int16)[:n]
     return flat.view(shape) if strides is None else flat.as_strided(shape, strides)

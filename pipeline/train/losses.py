@@ -149,9 +149,12 @@ class Criterion:
         terms["loss_2d_labeled"] = self.loss_2d(outputs, targets, targets.target_mask & labeled)
         terms["loss_2d_unlabeled"] = self.loss_2d(outputs, targets, targets.target_mask & ~labeled)
         pixels = self.seg_pixel_losses(outputs, targets)
-        like = outputs.keypoints_2d
-        terms["loss_seg_labeled"] = self.loss_seg(pixels, targets, targets.is_labeled, like)
-        terms["loss_seg_unlabeled"] = self.loss_seg(pixels, targets, ~targets.is_labeled, like)
+        for name, samples in (("labeled", targets.is_labeled), ("unlabeled", ~targets.is_labeled)):
+            terms[f"loss_seg_{name}"] = (
+                outputs.keypoints_2d.new_zeros(())
+                if pixels is None
+                else self.loss_seg(pixels, targets.segmentation, samples)
+            )
         terms["loss_reproj"] = self.loss_reproj(outputs, targets)
         terms["loss_canon"] = self.loss_canon(outputs, targets)
         return terms
@@ -189,17 +192,11 @@ class Criterion:
         )
         return losses.view(labels.shape)
 
-    def loss_seg(
-        self, pixel_losses: Tensor | None, targets: Targets, samples: Tensor, like: Tensor
-    ) -> Tensor:
-        """Cross-entropy averaged over the non-ignored pixels of ``samples (B,)``.
-
-        ``pixel_losses``: :meth:`seg_pixel_losses` (None gives 0, of ``like``'s dtype).
-        """
-        if pixel_losses is None:
-            return like.new_zeros(())
+    def loss_seg(self, pixel_losses: Tensor, labels: Tensor, samples: Tensor) -> Tensor:
+        """Cross-entropy averaged over the non-ignored pixels of ``samples (B,)``, from
+        :meth:`seg_pixel_losses` and the batch's ``labels (B, H, W)``."""
         total = pixel_losses[samples].sum()  # (b, H, W) selected: small, no logits copied
-        count = (targets.segmentation[samples] != UNCERTAIN).sum().clamp_min(1)
+        count = (labels[samples] != UNCERTAIN).sum().clamp_min(1)
         return total / count.to(total.dtype)
 
     def loss_reproj(self, outputs: PPHOutputs, targets: Targets) -> Tensor:

@@ -4,7 +4,8 @@ The update is torch's ``AdamW`` (decoupled weight decay, bias-corrected moments,
 added to the corrected root), operation for operation, with one difference: the root of the
 second moment is :func:`pipeline.ops.portable.sqrt_foreach` instead of ``Tensor.sqrt``, whose
 bits depend on the CPU vendor (``docs/numerics.md``). Its state has torch's keys (``step``,
-``exp_avg``, ``exp_avg_sq``), so a checkpoint of either loads into the other.
+``exp_avg``, ``exp_avg_sq``), so a checkpoint of either loads into the other; ``step`` is a
+plain number here (a 0-d tensor in torch's, which reads the same), so a step reads no tensor.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ class PortableAdamW(torch.optim.Optimizer):
                     raise RuntimeError("PortableAdamW does not support sparse gradients")
                 state = self.state[p]
                 if not state:
-                    state["step"] = torch.tensor(0.0)
+                    state["step"] = 0
                     state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
                     state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
             self._update(group, params)
@@ -64,16 +65,16 @@ class PortableAdamW(torch.optim.Optimizer):
         exp_avgs = [s["exp_avg"] for s in states]
         exp_avg_sqs = [s["exp_avg_sq"] for s in states]
         for s in states:
-            s["step"] += 1
+            s["step"] = int(s["step"]) + 1  # torch's state holds a tensor: read it as a number
         if weight_decay != 0:
             torch._foreach_mul_(params, 1 - lr * weight_decay)
         torch._foreach_lerp_(exp_avgs, grads, 1 - beta1)
         torch._foreach_mul_(exp_avg_sqs, beta2)
         torch._foreach_addcmul_(exp_avg_sqs, grads, grads, value=1 - beta2)
         # steps differ between parameters only when some had no gradient at some step
-        by_step: dict[float, list[int]] = {}
+        by_step: dict[int, list[int]] = {}
         for i, s in enumerate(states):
-            by_step.setdefault(float(s["step"].item()), []).append(i)
+            by_step.setdefault(s["step"], []).append(i)
         for step, idx in by_step.items():
             step_size = lr / (1 - beta1**step)
             bias_correction2_sqrt = math.sqrt(1 - beta2**step)
