@@ -7,7 +7,7 @@ import pytest
 import torch
 from scipy import special, stats
 
-from pipeline.pseudo.mc import MCResult, mc_certainty
+from pipeline.pseudo.mc import MCResult, mc_certainty, mean_softmax
 
 
 def reference(logits, alpha=0.05):
@@ -70,6 +70,20 @@ def test_torch_matches_numpy_and_reference():
     res_n = mc_certainty(logits)
     np.testing.assert_array_equal(res_t.labels, res_n.labels)
     np.testing.assert_allclose(res_t.p_value, res_n.p_value, rtol=1e-6, atol=1e-7)
+
+
+def test_a_precomputed_mean_softmax_gives_the_same_result():
+    logits = torch.from_numpy(random_logits(3))
+    mean = mean_softmax(logits)
+    before = mean.clone()
+    given, computed = mc_certainty(logits, mean_prob=mean), mc_certainty(logits)
+    for a, b in zip(given, computed, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert torch.equal(mean, before)  # the caller's mean is left as it was
+    with pytest.raises(ValueError, match="mean_prob"):
+        mc_certainty(logits, mean_prob=mean[:, :1])
+    with pytest.raises(ValueError, match="mean_prob"):
+        mc_certainty(logits.numpy(), mean_prob=mean)
 
 
 def test_alpha_is_a_strict_threshold():

@@ -28,7 +28,7 @@ import numpy as np
 from pipeline import UNCERTAIN
 from pipeline.pseudo.welch import welch_t_test
 
-__all__ = ["MCResult", "mc_certainty"]
+__all__ = ["MCResult", "mc_certainty", "mean_softmax"]
 
 MAX_CLASSES = UNCERTAIN  # class ids must fit uint8 below the 'uncertain' value 255
 
@@ -63,17 +63,27 @@ def _top2_numpy(logits: np.ndarray):
     return first, second, p_first, v_m, v_n
 
 
-def _top2_torch(logits):
-    """Same as _top2_numpy for a torch tensor; returns numpy arrays."""
+def mean_softmax(logits):
+    """Mean over the ``N_D`` passes of the softmax over classes, float64, of a torch tensor
+    ``(B, N_D, S, H, W)``: ``(B, S, H, W)``, the pass sums taken in pass order."""
+    import torch
+
+    with torch.no_grad():
+        prob_sum = None
+        for d in range(logits.shape[1]):
+            z = torch.softmax(logits[:, d].double(), dim=1)  # (B, S, H, W)
+            prob_sum = z if prob_sum is None else prob_sum.add_(z)
+        return prob_sum / logits.shape[1]
+
+
+def _top2_torch(logits, mean_prob=None):
+    """Same as _top2_numpy for a torch tensor (``mean_prob``: its :func:`mean_softmax` when the
+    caller has it already); returns numpy arrays."""
     import torch
 
     with torch.no_grad():
         n_passes = logits.shape[1]
-        prob_sum = None
-        for d in range(n_passes):
-            z = torch.softmax(logits[:, d].double(), dim=1)  # (B, S, H, W)
-            prob_sum = z if prob_sum is None else prob_sum.add_(z)
-        mean_prob = prob_sum / n_passes
+        mean_prob = mean_softmax(logits) if mean_prob is None else mean_prob.clone()
         first = mean_prob.argmax(dim=1)  # (B, H, W)
         p_first = mean_prob.gather(1, first[:, None])[:, 0]
         mean_prob.scatter_(1, first[:, None], -torch.inf)
@@ -85,13 +95,15 @@ def _top2_torch(logits):
         return tuple(x.detach().cpu().numpy() for x in out)
 
 
-def mc_certainty(logits, alpha: float = 0.05) -> MCResult:
+def mc_certainty(logits, alpha: float = 0.05, mean_prob=None) -> MCResult:
     """Most probable class and its Welch-test certainty from Monte Carlo dropout logits.
 
     Args:
         logits: (B, N_D, S, H, W) float logits (numpy array or torch tensor) of N_D >= 2
             dropout passes over S classes, 2 <= S <= 255.
         alpha: significance level in (0, 1]; a pixel is certain when p < alpha.
+        mean_prob: for torch logits, their :func:`mean_softmax` if the caller computed it
+            (it is not computed twice); None computes it.
 
     Returns:
         MCResult: labels (B, H, W) uint8, second (B, H, W) uint8, p_value (B, H, W) float32,
@@ -104,7 +116,8 @@ def mc_certainty(logits, alpha: float = 0.05) -> MCResult:
         logits = np.asarray(logits)
         if not np.issubdtype(logits.dtype, np.floating):
             raise ValueError(
-                f"mc_certainty: logits must be a float array, got dtype {logits.dtype}")
+                f"mc_certainty: logits must be a float array, got dtype {logits.dtype}"
+            )
     elif not logits.is_floating_point():
         raise ValueError(f"mc_certainty: logits must be a float tensor, got {logits.dtype}")
     shape = tuple(logits.shape)
@@ -116,9 +129,12 @@ def mc_certainty(logits, alpha: float = 0.05) -> MCResult:
     if not 2 <= n_classes <= MAX_CLASSES:
         raise ValueError(
             f"mc_certainty: need 2 <= S <= {MAX_CLASSES} classes (uint8 labels, 255 is "
-            f"'uncertain'), got S={n_classes}")
+            f"'uncertain'), got S={n_classes}"
+        )
 
-    top2 = _top2_torch(logits) if is_torch else _top2_numpy(logits)
+    if mean_prob is not None and (not is_torch or tuple(mean_prob.shape) != shape[:1] + shape[2:]):
+        raise ValueError("mc_certainty: mean_prob must be the torch logits' (B, S, H, W) mean")
+    top2 = _top2_torch(logits, mean_prob) if is_torch else _top2_numpy(logits)
     first, second, p_first, v_m, v_n = top2
     _, p = welch_t_test(v_m, v_n, axis=1)  # (B, H, W)
     with np.errstate(invalid="ignore"):

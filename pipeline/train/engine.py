@@ -312,7 +312,7 @@ def mc_predict(
     the p-values; a pixel is certain when its interpolated p-value is below ``alpha`` and its
     label equals the native label it lies in (so a certainty never refers to another class).
     """
-    from pipeline.pseudo.mc import mc_certainty
+    from pipeline.pseudo.mc import mc_certainty, mean_softmax
 
     torch_device = torch.device(device)
     if len(images) == 0:  # e.g. a shard without batches
@@ -349,10 +349,11 @@ def mc_predict(
             masks = torch.from_numpy(class_mask[rows]).to(torch_device)
             outputs = model.forward_heads(feats, masks, with_segmentation=False)
             logits = model.segment_mc(feats, n_dropout, full_resolution=False)  # (N_D,B,S,h,w)
-            mc = mc_certainty(logits.transpose(0, 1).float().cpu(), alpha)  # native stride 4
-            mean_prob = logits.float().softmax(dim=2).mean(0)  # (B, S, h, w)
+            passes = logits.transpose(0, 1).float().cpu()  # (B, N_D, S, h, w): native stride 4
+            mean_prob = mean_softmax(passes)  # (B, S, h, w), for the test and the full maps
+            mc = mc_certainty(passes, alpha, mean_prob=mean_prob)
             full_prob = torch.nn.functional.interpolate(
-                mean_prob, size=(size, size), mode="bilinear", align_corners=False
+                mean_prob.float(), size=(size, size), mode="bilinear", align_corners=False
             )
             best, labels = full_prob.max(dim=1)  # (B, H, W)
             p_full = torch.nn.functional.interpolate(
