@@ -40,6 +40,7 @@ DATA_SETS = (
 )
 SHORT, LONG = 2, 12  # training steps of the two timed runs
 SETTINGS = Path("settings") / "params.yaml"  # the committed params, under the run's temp dir
+DIGEST_SIZE = 32  # image size of the digest runs (small: they also run under an emulator)
 CAPABILITIES = ("default", "avx2", "avx512")  # ATEN_CPU_CAPABILITY values torch knows
 
 
@@ -50,7 +51,8 @@ def _cli(*args: str, params: Path, sets: tuple[str, ...]) -> list[str]:
     return argv
 
 
-def _env(mode: str, extra: dict[str, str] | None = None) -> dict[str, str]:
+def stage_env(mode: str, extra: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment of a stage subprocess in numerics ``mode`` (plus ``extra``)."""
     # without the pin this (pinned) process put in its own environment: the child decides
     env = {k: v for k, v in os.environ.items() if k != "PPH_NUMERICS" and k not in AVX2_ENV}
     env.update({"PPH_NUMERICS": mode, "PYTHONPATH": str(ROOT), **(extra or {})})
@@ -63,7 +65,7 @@ def prepare(tmp: Path, params: Path, image_size: int) -> Path:
     subprocess.run(
         _cli("prepare", "--out", str(tmp / "prepared"), params=params, sets=sets),
         cwd=tmp,
-        env=_env("avx2"),
+        env=stage_env("avx2"),
         check=True,
         capture_output=True,
     )
@@ -91,68 +93,62 @@ def train(
         sets += (f"train.batch_size={batch}",)
     out = tmp / tag / "model.pt"
     shutil.rmtree(tmp / ".pph-resume", ignore_errors=True)
-    cmd = [
-        *wrapper,
-        *_cli(
-            "train",
-            "-r",
-            "r0",
-            "--no-progress",
-            "--data",
-            str(data),
-            "--out",
-            str(out),
-            "--curve",
-            str(tmp / tag / "log.csv"),
-            params=tmp / SETTINGS,
-            sets=sets,
-        ),
-    ]
+    args = ("--data", str(data), "--out", str(out), "--curve", str(tmp / tag / "log.csv"))
+    seconds = _stage(tmp, tag, ("train", "-r", "r0", *args), sets, env, wrapper)
+    return seconds, hashlib.sha256(out.read_bytes()).hexdigest()
+
+
+def _stage(
+    tmp: Path,
+    tag: str,
+    args: tuple[str, ...],
+    sets: tuple[str, ...],
+    env: dict[str, str],
+    wrapper: tuple[str, ...],
+) -> float:
+    """Run ``pph <args> --no-progress`` on the committed params with ``sets``; its seconds."""
+    cmd = [*wrapper, *_cli(*args, "--no-progress", params=tmp / SETTINGS, sets=sets)]
     t0 = time.perf_counter()
     res = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True)
     seconds = time.perf_counter() - t0
     if res.returncode != 0:
         raise SystemExit(f"bench_numerics: {tag} failed:\n{res.stderr[-2000:]}")
-    return seconds, hashlib.sha256(out.read_bytes()).hexdigest()
+    return seconds
 
 
-def infer(tmp: Path, data: Path, model: Path, tag: str, env: dict[str, str], wrapper=()) -> str:
-    """SHA-256 over the files of one ``infer -r r1`` run (8 dropout passes) of ``model``."""
+def infer(
+    tmp: Path, data: Path, model: Path, tag: str, env: dict[str, str], wrapper: tuple[str, ...] = ()
+) -> str:
+    """SHA-256 over the files of one ``infer -r r1`` run (8 dropout passes) of ``model``, on
+    the images ``data`` holds (their size: :data:`DIGEST_SIZE`)."""
     out = tmp / tag / "mc"
-    sets = (*DATA_SETS, "data.image_size=32", "infer.n_dropout=8")
-    cmd = [
-        *wrapper,
-        *_cli(
-            "infer",
-            "-r",
-            "r1",
-            "--no-progress",
-            "--model",
-            str(model),
-            "--data",
-            str(data),
-            "--out",
-            str(out),
-            params=tmp / SETTINGS,
-            sets=sets,
-        ),
-    ]
-    res = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True)
-    if res.returncode != 0:
-        raise SystemExit(f"bench_numerics: infer {tag} failed:\n{res.stderr[-2000:]}")
+    sets = (*DATA_SETS, f"data.image_size={DIGEST_SIZE}", "infer.n_dropout=8")
+    args = ("infer", "-r", "r1", "--model", str(model), "--data", str(data), "--out", str(out))
+    _stage(tmp, tag, args, sets, env, wrapper)
     digest = hashlib.sha256()
     for f in sorted(p for p in out.rglob("*") if p.is_file()):
         digest.update(f.relative_to(out).as_posix().encode() + f.read_bytes())
     return digest.hexdigest()
 
 
-def cost(tmp: Path, data: Path, repeats: int) -> dict:
-    per_step: dict[str, list[float]] = {"avx2": [], "native": []}
+def step_seconds(
+    tmp: Path, data: Path, envs: dict[str, dict[str, str]], repeats: int
+) -> dict[str, list[float]]:
+    """Seconds per training step (64 px, the committed batch) of the train stage run in each of
+    ``envs``, interleaved ``repeats`` times: ``(t(LONG) - t(SHORT)) / (LONG - SHORT)``, so the
+    stage's start-up does not count."""
+    per_step: dict[str, list[float]] = {name: [] for name in envs}
     for _ in range(repeats):
-        for mode in per_step:
-            short, _ = train(tmp, data, f"t-{mode}", SHORT, 64, None, _env(mode))
-            long_, _ = train(tmp, data, f"t-{mode}", LONG, 64, None, _env(mode))
-            per_step[mode].append((long_ - short) / (LONG - SHORT))
+        for name, env in envs.items():
+            short, _ = train(tmp, data, f"t-{name}", SHORT, 64, None, env)
+            long_, _ = train(tmp, data, f"t-{name}", LONG, 64, None, env)
+            per_step[name].append((long_ - short) / (LONG - SHORT))
+    return per_step
+
+
+def cost(tmp: Path, data: Path, repeats: int) -> dict:
+    envs = {mode: stage_env(mode) for mode in ("avx2", "native")}
+    per_step = step_seconds(tmp, data, envs, repeats)
     med = {m: statistics.median(v) for m, v in per_step.items()}
     return {
         "seconds_per_step": per_step,
@@ -165,11 +161,11 @@ def digests(tmp: Path, data: Path, emulate: str | None) -> dict[str, str]:
     """Checkpoint hash of a 2-step run (small images, batch 4) in each setting."""
 
     def run(tag: str, mode: str, extra: dict[str, str] | None = None, wrapper=()) -> str:
-        return train(tmp, data, tag, 2, 32, 4, _env(mode, extra), wrapper)[1]
+        return train(tmp, data, tag, 2, DIGEST_SIZE, 4, stage_env(mode, extra), wrapper)[1]
 
     out = {"pinned": run("pinned", "avx2")}
     model = tmp / "pinned" / "model.pt"
-    out["infer, pinned"] = infer(tmp, data, model, "infer-pinned", _env("avx2"))
+    out["infer, pinned"] = infer(tmp, data, model, "infer-pinned", stage_env("avx2"))
     out["native"] = run("native", "native")
     for cap in CAPABILITIES:
         out[f"native, ATEN_CPU_CAPABILITY={cap}"] = run(
@@ -183,7 +179,7 @@ def digests(tmp: Path, data: Path, emulate: str | None) -> dict[str, str]:
     for cpu in filter(None, (emulate or "").split(",")):
         out[f"pinned, emulated {cpu}"] = run(f"emulated-{cpu}", "avx2", wrapper=(qemu, "-cpu", cpu))
         out[f"infer, pinned, emulated {cpu}"] = infer(
-            tmp, data, model, f"infer-emulated-{cpu}", _env("avx2"), (qemu, "-cpu", cpu)
+            tmp, data, model, f"infer-emulated-{cpu}", stage_env("avx2"), (qemu, "-cpu", cpu)
         )
         out[f"native, emulated {cpu}"] = run(
             f"emulated-native-{cpu}", "native", wrapper=(qemu, "-cpu", cpu)
@@ -196,13 +192,13 @@ def run(quick: bool = False, repeats: int = 3, emulate: str | None = None) -> di
     with tempfile.TemporaryDirectory() as name:
         tmp = Path(name)
         params, source = committed_params((tmp / SETTINGS).parent)
-        small = prepare(tmp / "s32", params, 32)
+        small = prepare(tmp / "s32", params, DIGEST_SIZE)
         hashes = digests(tmp, small, emulate)
         data = prepare(tmp / "s64", params, 64)
         timing = cost(tmp, data, 1 if quick else repeats)
     native_capability = subprocess.run(
         [sys.executable, "-c", "import torch; print(torch.backends.cpu.get_cpu_capability())"],
-        env=_env("native"),
+        env=stage_env("native"),
         capture_output=True,
         text=True,
         check=True,

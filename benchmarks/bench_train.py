@@ -27,7 +27,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from benchmarks.bench_numerics import DATA_SETS, SETTINGS, _env, prepare, train
+from benchmarks.bench_numerics import (
+    DATA_SETS,
+    LONG,
+    SETTINGS,
+    SHORT,
+    prepare,
+    stage_env,
+    step_seconds,
+)
 from benchmarks.settings import ROOT, bench_main, committed_params
 from pipeline.data.prepared import load_prepared
 from pipeline.hulls import load_hulls
@@ -40,7 +48,6 @@ from pph.config import load_config
 
 REFERENCE = "02571a3"  # the last commit before the throughput work
 GOAL = 2.0
-SHORT, LONG = 2, 12
 REPEATS = 3
 PHASES = ("batch", "forward", "loss", "backward", "optimizer")
 
@@ -66,15 +73,11 @@ def _remove_worktree(path: Path) -> None:
 def throughput(tmp: Path, data: Path, batch: int, repeats: int) -> dict:
     """Seconds per step of today's code and of ``REFERENCE``'s, interleaved."""
     reference = _worktree(tmp)
-    sides = {"today": {}} | ({"reference": {"PYTHONPATH": str(reference)}} if reference else {})
-    per_step: dict[str, list[float]] = {side: [] for side in sides}
+    envs = {"today": stage_env("avx2")}
+    if reference:
+        envs["reference"] = stage_env("avx2", {"PYTHONPATH": str(reference)})
     try:
-        for _ in range(repeats):
-            for side, extra in sides.items():
-                env = _env("avx2", extra)
-                short, _ = train(tmp, data, f"{side}-short", SHORT, 64, None, env)
-                long_, _ = train(tmp, data, f"{side}-long", LONG, 64, None, env)
-                per_step[side].append((long_ - short) / (LONG - SHORT))
+        per_step = step_seconds(tmp, data, envs, repeats)
     finally:
         if reference is not None:
             _remove_worktree(reference)
