@@ -8,6 +8,10 @@ Shards (:func:`pipeline.runtime.distributed.run_sharded`): sorted by ``sample_id
 shard. Under ``torchrun`` every rank is a shard and rank 0 merges and writes the metrics; with
 separate processes run ``--shard-index I --shard-count N`` for each ``I``, then the same command
 with ``--merge --shard-count N``. The merged artifact and metrics equal a single process's.
+
+The search renders on ``train.num_threads`` threads (the stage's CPU budget, as torch's pool in
+the torch stages). No byte depends on the thread count, so it is not among the stage's params
+in ``dvc.yaml`` (``tests/test_search.py`` checks one thread against several).
 """
 
 from __future__ import annotations
@@ -76,6 +80,7 @@ def command(
             enabled=cfg.search.enabled,
             where=str(mc),
             n_rounds=cfg.search.n_rounds,
+            threads=cfg.train.num_threads,
         )
         artifacts.write_targets(out, targets, extra, shard)
         report(targets, mc_rows, shard)

@@ -7,7 +7,9 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from pipeline.ops.raster import render_planar_maps
+from pipeline.pseudo import search as search_module
 from pipeline.pseudo.search import (
+    CHUNK,
     SearchResult,
     draw_noise,
     search_pseudo_targets,
@@ -137,6 +139,43 @@ def test_rng_determinism_and_noise_argument():
             np.testing.assert_array_equal(getattr(x, f), getattr(y, f))
 
 
+@pytest.mark.parametrize("n_batch", [1, CHUNK, 2 * CHUNK + 3])
+def test_threads_and_chunks_change_no_byte(n_batch, monkeypatch):
+    """Batches of one, exactly one and several chunks (the last one partial): every thread
+    count, and a chunk of a single sample, give the one-thread result bit for bit."""
+    _, pred, depths, labels, rng = noisy_cube_batch(2, n_batch, class_offset=3)
+    labels[rng.random(labels.shape) < 0.1] = UNC
+    noise = draw_noise(rng, n_batch, 5, 8, 1.0)
+
+    def run(threads):
+        return search_pseudo_targets(pred, depths, labels, CUBE_PLANES, 3, 5, noise=noise,
+                                     threads=threads)
+
+    one = run(1)
+    assert one.moved.any()
+    results = [run(2), run(3)]
+    monkeypatch.setattr(search_module, "CHUNK", 1)
+    results += [run(1), run(2)]
+    for res in results:
+        for f in SearchResult._fields:
+            np.testing.assert_array_equal(getattr(res, f), getattr(one, f))
+
+
+def test_chunked_counts_equal_one_render():
+    """The per-chunk counts equal the counts over one render of every map at once."""
+    _, pred, depths, labels, rng = noisy_cube_batch(3, CHUNK + 2)
+    noise = draw_noise(rng, CHUNK + 2, 4, 8, 1.0)
+    cand = np.concatenate([pred[:, None], pred[:, None] + noise], axis=1)
+    flat = labels.reshape(len(pred), H * W)
+    maps = render_planar_maps(cand.reshape(-1, 8, 2), np.repeat(depths, 5, axis=0), CUBE_PLANES,
+                              H, W, return_masks=False).planar_map.reshape(len(pred), 5, H * W)
+    whole = search_module._iou_counts(maps, flat, 0, len(CUBE_PLANES))
+    chunked = search_module._candidate_counts(cand, depths, flat, CUBE_PLANES, 0, H, W, 2)
+    for a, b in zip(whole, chunked, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert whole[0].sum() > 0
+
+
 def test_no_candidates_keeps_predictions():
     _, pred, depths, labels, _ = noisy_cube_batch(2, 3)
     res = search_pseudo_targets(pred, depths, labels, CUBE_PLANES, 0, n_candidates=0)
@@ -213,6 +252,8 @@ def test_search_input_errors():
         search_pseudo_targets(np.full_like(pred, np.nan), depths, labels, CUBE_PLANES, 0, 4)
     with pytest.raises(ValueError, match="sigma_px"):
         search_pseudo_targets(pred, depths, labels, CUBE_PLANES, 0, 4, sigma_px=-1.0)
+    with pytest.raises(ValueError, match="threads"):
+        search_pseudo_targets(pred, depths, labels, CUBE_PLANES, 0, 4, rng=0, threads=0)
 
 
 # ---------------------------------------------------------------------------------------------

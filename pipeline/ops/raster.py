@@ -43,7 +43,8 @@ Conventions (they hold for every function in this module):
 
 Everything for a batch runs in one single-threaded numba call: per drawable plane, a scanline
 fill of its bounding box clipped to the image (so off-image or huge polygons cost no more than
-the image), with the z-buffer test per covered pixel.
+the image), with the z-buffer test per covered pixel. The call releases the GIL, so threads
+can render separate batches at once (the search does).
 """
 
 from __future__ import annotations
@@ -321,7 +322,7 @@ def _coefficients_kernel(vertices, depths, planes, nverts, valid, coef, drawable
             drawable[b, p] = ok
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _render_kernel(
     vertices,
     depths,

@@ -121,6 +121,7 @@ def search_targets(
     enabled: bool = True,
     where: str = "mc",
     n_rounds: int = 1,
+    threads: int = 1,
 ) -> TargetRows:
     """2D pseudo-targets by the exploration-exploitation search (paper sec. 4.2, eqs. 6-8);
     ``sigma`` in normalised coordinates. ``enabled=False`` gives plain self-training (the
@@ -131,8 +132,9 @@ def search_targets(
     runs the search online at every training step, so its targets move a little at each of
     many steps; an offline, cacheable search stage gets that accumulation by iterating
     (measured in reports/benchmark.md). The returned plane, candidate and IoU are the last
-    round's; ``moved`` compares the final target with the prediction. Returns the rows of the
-    ``targets`` artifact, in the order of the arguments."""
+    round's; ``moved`` compares the final target with the prediction. ``threads`` workers
+    render and count at once (:func:`search_pseudo_targets`; no byte depends on it). Returns
+    the rows of the ``targets`` artifact, in the order of the arguments."""
     if int(n_rounds) < 1:
         raise ValueError(f"search_targets: n_rounds must be >= 1, got {n_rounds}")
     _check_finite("keypoints_2d", keypoints_2d, sample_ids, where)
@@ -167,6 +169,7 @@ def search_targets(
                     n_candidates=n_candidates,
                     sigma_px=sigma * w,
                     noise=noise[t],
+                    threads=threads,
                 )
                 current = searched.targets.astype(np.float64)
             moved = (searched.targets != kp2.astype(np.float32)).any(-1)

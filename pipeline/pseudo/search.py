@@ -31,15 +31,19 @@ lists ``i`` of the candidate's position of ``i`` (``Y_i`` for ``q = 0``, ``Y_i +
 ``Y_i`` itself where ``P_hat_i`` is empty. Keypoints whose planes all lack certain pixels are
 therefore never moved, and without any certain pixel the targets are the predictions.
 
-Fast path: all ``B * (n_Q + 1)`` maps in one :func:`pipeline.ops.raster.render_planar_maps`
-call, the IoU counts of every (map, plane) pair in one single-threaded numba pass over the pixels (a
-``np.bincount`` over (map, plane) keys did the same but cost ~2.5 ms per sample at n_Q = 32,
-64 x 64, more than the whole fillPoly floor; the kernel ~0.3 ms), and eqs. 6-8 as numpy array
+Fast path: the ``n_Q + 1`` maps of ``CHUNK`` samples at a time in one
+:func:`pipeline.ops.raster.render_planar_maps` call, then the IoU counts of every (map, plane)
+pair in one numba pass over their pixels (a ``np.bincount`` over (map, plane) keys did the same
+but cost ~2.5 ms per sample at n_Q = 32, 64 x 64; the kernel ~0.3 ms). Both kernels release the
+GIL, so ``threads`` workers take chunks at once; a sample's counts do not depend on its chunk
+or on the thread count, so neither changes a byte. Chunks also keep the maps small (a whole
+category's maps at once were ~100 MB, paid in page faults). Eqs. 6-8 are numpy array
 operations; no Python loop over samples, candidates, planes or keypoints.
 """
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import numba
@@ -51,6 +55,7 @@ from pipeline.pseudo.visibility import check_category_planes
 
 __all__ = ["SearchResult", "draw_noise", "search_pseudo_targets", "sigma_to_px"]
 
+CHUNK = 8  # samples per render-and-count call: (n_Q + 1) * CHUNK maps
 _UNCERTAIN_LOCAL = -(1 << 40)  # below every certain label's local index (-1 - class_offset)
 
 
@@ -64,7 +69,7 @@ class SearchResult(NamedTuple):
     moved: np.ndarray  # (B, K) bool: target differs from the prediction
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _iou_counts_kernel(maps, labels, class_offset, n_planes, inter, vis_certain, lab_count):
     """One pass over every pixel of every map; see _iou_counts."""
     n_batch, n_q1, n_pix = maps.shape
@@ -107,6 +112,39 @@ def _iou_counts(maps: np.ndarray, labels: np.ndarray, class_offset: int, n_plane
     return inter, vis_certain, lab_count
 
 
+def _candidate_counts(cand, depths, labels, planes, class_offset, height, width, threads):
+    """IoU counts (:func:`_iou_counts`) of the candidate maps, ``CHUNK`` samples per call.
+
+    Args:
+        cand: (B, n_Q + 1, K, 2) float64 candidate keypoints; depths (B, K) float64.
+        labels: (B, HW) uint8 pseudo-labels; threads: workers (>= 1).
+    """
+    n_batch, n_q1, n_kp, _ = cand.shape
+    n_planes = planes.shape[0]
+
+    def counts(start: int):
+        stop = min(start + CHUNK, n_batch)
+        n = stop - start
+        maps = render_planar_maps(
+            cand[start:stop].reshape(n * n_q1, n_kp, 2),
+            np.repeat(depths[start:stop], n_q1, axis=0),
+            planes, height, width, return_masks=False,
+        ).planar_map.reshape(n, n_q1, height * width)
+        return _iou_counts(maps, labels[start:stop], class_offset, n_planes)
+
+    starts = range(0, n_batch, CHUNK)
+    if threads > 1 and len(starts) > 1:
+        with ThreadPoolExecutor(min(threads, len(starts))) as pool:
+            parts = list(pool.map(counts, starts))
+    else:
+        parts = [counts(start) for start in starts]
+    if not parts:  # an empty batch
+        shape = (0, n_q1, n_planes)
+        return (np.zeros(shape, np.int64), np.zeros(shape, np.int64),
+                np.zeros((0, n_planes), np.int64))
+    return tuple(np.concatenate(arrays) for arrays in zip(*parts, strict=True))
+
+
 def sigma_to_px(sigma: float, height: int, width: int) -> tuple[float, float]:
     """Normalised noise std (fraction of the image size) -> (x, y) std in pixels."""
     return float(sigma) * width, float(sigma) * height
@@ -144,6 +182,7 @@ def search_pseudo_targets(
     sigma_px=0.64,
     rng=None,
     noise: np.ndarray | None = None,
+    threads: int = 1,
 ) -> SearchResult:
     """2D keypoint pseudo-targets from segmentation pseudo-labels (module docstring).
 
@@ -158,6 +197,8 @@ def search_pseudo_targets(
         rng: np.random.Generator or seed (None: fresh entropy); unused when ``noise`` is given.
         noise: optional (B, n_Q, K, 2) pixel offsets to use instead of drawing them (then
             ``n_candidates`` must equal its n_Q).
+        threads: workers that render and count chunks of samples at once (the result does
+            not depend on it).
 
     Returns:
         SearchResult: targets (B, K, 2) float32, chosen_plane (B, K) int16, chosen_candidate
@@ -194,19 +235,14 @@ def search_pseudo_targets(
                              f"{(n_batch, int(n_candidates), n_kp, 2)}, got {noise.shape}")
         if not np.isfinite(noise).all():
             raise ValueError(f"{name}: noise must be finite")
-    n_q1 = noise.shape[1] + 1  # candidates incl. the reference
+    if int(threads) < 1:
+        raise ValueError(f"{name}: threads must be >= 1, got {threads}")
 
     # Candidate keypoints: (B, n_Q + 1, K, 2), candidate 0 = the prediction.
     cand = np.concatenate([keypoints_2d[:, None], keypoints_2d[:, None] + noise], axis=1)
-    n_maps = n_batch * n_q1
-    maps = render_planar_maps(
-        cand.reshape(n_maps, n_kp, 2),
-        np.repeat(depths, n_q1, axis=0),
-        planes, height, width, return_masks=False,
-    ).planar_map.reshape(n_batch, n_q1, height * width)  # (B, n_Q + 1, HW)
-
-    inter, vis_certain, lab_count = _iou_counts(
-        maps, pseudo_labels.reshape(n_batch, height * width), class_offset, n_planes)
+    inter, vis_certain, lab_count = _candidate_counts(
+        cand, depths, pseudo_labels.reshape(n_batch, height * width), planes, class_offset,
+        height, width, int(threads))
     lab_count = lab_count[:, None]  # (B, 1, P): |L = c(p)|
 
     union = vis_certain + lab_count - inter
