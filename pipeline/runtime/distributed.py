@@ -45,6 +45,7 @@ torchrun barriers).
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Callable
 from datetime import timedelta
 from pathlib import Path
@@ -130,28 +131,38 @@ def init(env: DistEnv, device: str = "cpu", timeout_s: float = 1800.0) -> bool:
     return True
 
 
+def _group():
+    """``torch.distributed`` when a process group is initialised, else None.
+
+    A group exists only after :func:`init` imported ``torch.distributed``, so a process that
+    never did (the torch-free ``filter`` and ``search`` stages) does not import torch here:
+    that import alone costs about 1.7 s.
+    """
+    dist = sys.modules.get("torch.distributed")
+    if dist is None or not dist.is_available() or not dist.is_initialized():
+        return None
+    return dist
+
+
 def shutdown() -> None:
     """Destroy the process group if one was initialised."""
-    import torch.distributed as dist
-
-    if dist.is_available() and dist.is_initialized():
+    dist = _group()
+    if dist is not None:
         dist.destroy_process_group()
 
 
 def rank_and_world() -> tuple[int, int]:
     """``(rank, world_size)`` of the initialised process group, ``(0, 1)`` without one."""
-    import torch.distributed as dist
-
-    if dist.is_available() and dist.is_initialized():
+    dist = _group()
+    if dist is not None:
         return dist.get_rank(), dist.get_world_size()
     return 0, 1
 
 
 def barrier() -> None:
     """Wait for every rank (no-op without a process group)."""
-    import torch.distributed as dist
-
-    if dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1:
+    dist = _group()
+    if dist is not None and dist.get_world_size() > 1:
         if dist.get_backend() == "nccl":
             import torch
 
@@ -163,11 +174,11 @@ def barrier() -> None:
 def mean_over_ranks(values: dict[str, float]) -> dict[str, float]:
     """Average a dict of floats over the ranks, in rank order (deterministic); identity
     without a process group. Every rank must call it."""
-    import torch.distributed as dist
-
     _, world = rank_and_world()
     if world == 1:
         return dict(values)
+    import torch.distributed as dist
+
     gathered: list[Any] = [None] * world
     dist.all_gather_object(gathered, dict(values))
     keys = sorted(set().union(*(g.keys() for g in gathered)))
