@@ -3,12 +3,18 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from pipeline.ops import portable
 from pipeline.train.optim import PortableAdamW
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _ulps(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -105,3 +111,38 @@ def test_adamw_state_loads_from_torch_and_resumes_identically():
         resumed.step()
     for a, b in zip(full.parameters(), half.parameters(), strict=True):
         assert torch.equal(a, b)
+
+
+def test_adamw_state_loads_into_torch_and_refuses_other_shapes():
+    ours_net, ours = _train(lambda p: PortableAdamW(p, lr=1e-2, weight_decay=0.1), steps=3)
+    ref = torch.optim.AdamW(ours_net.parameters(), lr=0.5)
+    ref.load_state_dict(ours.state_dict())
+    assert ref.param_groups[0]["lr"] == 1e-2 and ref.param_groups[0]["weight_decay"] == 0.1
+    first = next(ours_net.parameters())
+    assert torch.equal(ref.state[first]["exp_avg"], ours.state[first]["exp_avg"])
+    small = PortableAdamW(torch.nn.Linear(2, 2).parameters())
+    with pytest.raises(ValueError, match="expected 1 group of 2 parameters"):
+        small.load_state_dict(ours.state_dict())
+    amsgrad = torch.optim.AdamW(_net().parameters(), amsgrad=True)
+    with pytest.raises(ValueError, match="amsgrad"):
+        PortableAdamW(_net().parameters()).load_state_dict(amsgrad.state_dict())
+    with pytest.raises(ValueError, match="twice"):
+        PortableAdamW([first, first])
+
+
+def test_adamw_zero_grad_and_start_up_without_dynamo():
+    net, opt = _train(lambda p: PortableAdamW(p, lr=1e-2), steps=1)
+    opt.zero_grad(set_to_none=False)
+    assert all(p.grad is not None and not p.grad.any() for p in net.parameters())
+    opt.zero_grad()
+    assert all(p.grad is None for p in net.parameters())
+    # torch's Optimizer base class imports torch._dynamo (~1.4 s); this optimizer does not
+    code = (
+        "import sys, torch\n"
+        "from pipeline.train.optim import PortableAdamW\n"
+        "net = torch.nn.Linear(3, 2)\n"
+        "opt = PortableAdamW(net.parameters())\n"
+        "net(torch.ones(4, 3)).sum().backward(); opt.step(); opt.zero_grad(); opt.state_dict()\n"
+        "assert 'torch._dynamo' not in sys.modules, 'torch._dynamo imported'\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)

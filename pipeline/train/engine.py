@@ -138,7 +138,7 @@ def lr_at(args: TrainArgs, epoch: int) -> float:
     return args.lr * 0.1 ** sum(epoch >= e for e in args.lr_decay_epochs)
 
 
-def make_optimizer(model: PPHNet, args: TrainArgs) -> torch.optim.Optimizer:
+def make_optimizer(model: PPHNet, args: TrainArgs) -> PortableAdamW:
     """AdamW over the trainable parameters (a frozen backbone's are left out).
 
     :class:`~pipeline.train.optim.PortableAdamW`: torch's update with a root whose bits do not
@@ -155,7 +155,7 @@ def train(
     model: PPHNet,
     data: TrainSet,
     args: TrainArgs,
-    optimizer: torch.optim.Optimizer,
+    optimizer: PortableAdamW,
     start_epoch: int = 0,
     on_epoch_end: EpochCallback | None = None,
     progress: bool = True,
