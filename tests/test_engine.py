@@ -26,7 +26,7 @@ from pipeline.train.engine import (
     train,
 )
 from pipeline.train.losses import LossWeights
-from pipeline.train.run import train_recursion, write_curve
+from pipeline.train.run import BackgroundWriter, train_recursion, write_curve
 from pipeline.train.trainset import recursion_trainset
 
 K, S = 12, 5
@@ -200,6 +200,27 @@ def test_train_recursion_writes_model_and_curve_and_removes_the_resume_file(tmp_
     assert list((tmp_path / ".resume").iterdir()) == []
     assert lines[0] == "train r1: 4 labeled + 4 unlabeled samples, 3 epochs on cpu"
     assert lines[-1].startswith(f"wrote {tmp_path / 'full/model.pt'} (final loss_total ")
+
+
+def test_background_writer_saves_a_copy_and_raises_its_error(tmp_path):
+    weights = torch.arange(6.0)
+    state = {"model": {"w": weights}, "logs": [{"epoch": 1}], "epoch": 1}
+    writer = BackgroundWriter()
+    writer.save(tmp_path / "a.pt", state)
+    weights.add_(100.0)  # training goes on while the thread writes
+    state["logs"].append({"epoch": 2})
+    writer.wait()
+    saved = load_checkpoint(tmp_path / "a.pt")
+    assert torch.equal(saved["model"]["w"], torch.arange(6.0))
+    assert saved["logs"] == [{"epoch": 1}] and saved["epoch"] == 1
+    writer.save(tmp_path / "a.pt" / "b.pt", state)  # under a file: cannot be written
+    with pytest.raises(OSError):
+        writer.wait()
+    writer.wait()  # the error is raised once
+    writer.save(tmp_path / "a.pt", {"epoch": 2})
+    writer.save(tmp_path / "a.pt", {"epoch": 3})  # waits for the first write
+    writer.wait()
+    assert load_checkpoint(tmp_path / "a.pt")["epoch"] == 3
 
 
 def stop_after_epoch_2(monkeypatch, tmp_path: Path) -> None:
