@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import shutil
 import statistics
-import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -36,7 +35,7 @@ from benchmarks.bench_numerics import (
     stage_env,
     step_seconds,
 )
-from benchmarks.settings import ROOT, bench_main, committed_params
+from benchmarks.settings import REFERENCE, bench_main, committed_params, reference_checkout
 from pipeline.data.prepared import load_prepared
 from pipeline.hulls import load_hulls
 from pipeline.nets import build_model
@@ -46,41 +45,18 @@ from pipeline.train.trainset import labeled_trainset
 from pph.build import build_model_args, build_train_args, set_threads
 from pph.config import load_config
 
-REFERENCE = "02571a3"  # the last commit before the throughput work
 GOAL = 2.0
 REPEATS = 3
 PHASES = ("batch", "forward", "loss", "backward", "optimizer")
 
 
-def _worktree(tmp: Path) -> Path | None:
-    """A checkout of ``REFERENCE`` under ``tmp``, or None without git or that commit."""
-    path = tmp / "reference"
-    res = subprocess.run(
-        ["git", "worktree", "add", "--detach", "-f", str(path), REFERENCE],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-    )
-    return path if res.returncode == 0 else None
-
-
-def _remove_worktree(path: Path) -> None:
-    subprocess.run(
-        ["git", "worktree", "remove", "--force", str(path)], cwd=ROOT, capture_output=True
-    )
-
-
 def throughput(tmp: Path, data: Path, batch: int, repeats: int) -> dict:
     """Seconds per step of today's code and of ``REFERENCE``'s, interleaved."""
-    reference = _worktree(tmp)
-    envs = {"today": stage_env("avx2")}
-    if reference:
-        envs["reference"] = stage_env("avx2", {"PYTHONPATH": str(reference)})
-    try:
+    with reference_checkout(tmp / "reference") as reference:
+        envs = {"today": stage_env("avx2")}
+        if reference:
+            envs["reference"] = stage_env("avx2", {"PYTHONPATH": str(reference)})
         per_step = step_seconds(tmp, data, envs, repeats)
-    finally:
-        if reference is not None:
-            _remove_worktree(reference)
     med = {side: statistics.median(v) for side, v in per_step.items()}
     out = {
         "seconds_per_step": per_step,

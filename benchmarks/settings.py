@@ -12,16 +12,21 @@ them and writes ``reports/bench/<name>.json``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
 import subprocess
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 REPORTS = ROOT / "reports" / "bench"
+# The code before the speed work of the throughput and recursion issues (torch's dropout and
+# AdamW, concatenated CoordConv channels, a cross-entropy per loss term, a one-thread search):
+# bench_train and bench_recursion time it beside today's code.
+REFERENCE = "02571a3"
 
 
 class SkipBenchmark(SystemExit):
@@ -47,6 +52,26 @@ def committed_params(dest_dir: Path) -> tuple[Path, str]:
         return path, f"git {rev.stdout.strip()}:params.yaml"
     path.write_text((ROOT / "params.yaml").read_text())
     return path, "workspace params.yaml (no git checkout)"
+
+
+@contextlib.contextmanager
+def reference_checkout(dest: Path, rev: str = REFERENCE) -> Iterator[Path | None]:
+    """A git worktree of ``rev`` at ``dest`` for the duration, or None without git or ``rev``."""
+    res = subprocess.run(
+        ["git", "worktree", "add", "--detach", "-f", str(dest), rev],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    if res.returncode != 0:
+        yield None
+        return
+    try:
+        yield dest
+    finally:
+        subprocess.run(
+            ["git", "worktree", "remove", "--force", str(dest)], cwd=ROOT, capture_output=True
+        )
 
 
 def cpu_name() -> str:
