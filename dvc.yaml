@@ -110,6 +110,8 @@ stages:
       - pipeline/pseudo/__init__.py
       - pipeline/pseudo/io.py
       - pipeline/pseudo/mc.py
+      - pipeline/pseudo/search.py
+      - pipeline/pseudo/visibility.py
       - pipeline/pseudo/welch.py
       - pipeline/runtime
       - pipeline/synth
@@ -316,6 +318,8 @@ stages:
         - pipeline/pseudo/__init__.py
         - pipeline/pseudo/io.py
         - pipeline/pseudo/mc.py
+        - pipeline/pseudo/search.py
+        - pipeline/pseudo/visibility.py
         - pipeline/pseudo/welch.py
         - pipeline/runtime
         - pipeline/synth
@@ -328,6 +332,11 @@ stages:
         - data
         - model
         - train
+        - search.online
+        - search.online_every
+        - search.n_candidates
+        - search.sigma
+        - search.seed
       outs:
         - models/${key}/model.pt
       plots:

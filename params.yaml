@@ -101,6 +101,9 @@ search:
   sigma: 0.015               # Gaussian noise std, normalised image coordinates (0.96 px)
   n_rounds: 20               # 1: the paper's single step; more iterate from the last targets
   seed: 0
+  online: false              # true: train@rK also searches in its steps, around the model's
+                             # current predictions (the paper's online search)
+  online_every: 1            # with online: every k-th step searches, the rest use the targets
 
 evaluate:
   batch_size: 64

@@ -155,6 +155,8 @@ class SearchSection:
     sigma: float  # normalised image coordinates
     n_rounds: int  # 1: the paper's single step; > 1 iterates from the previous targets
     seed: int
+    online: bool  # also search inside train@rK's steps (pipeline.train.online)
+    online_every: int  # with online: every k-th step of an epoch searches (1: every step)
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,9 @@
 
 r0 trains on labeled samples only; rK (K > 0) starts from the previous recursion's model
 (``--init``) and trains on labeled samples plus the unlabeled ones with recursion K's
-pseudo-labels (``--labels``) and 2D pseudo-targets (``--targets``). The run
+pseudo-labels (``--labels``) and 2D pseudo-targets (``--targets``); with ``search.online`` it
+also searches the pseudo-labeled samples' targets in its steps around the model's current
+predictions (:mod:`pipeline.train.online`), from the filtered search labels. The run
 (:func:`pipeline.train.run.train_recursion`) resumes from ``.pph-resume/<rK>.pt`` after a kill,
 and trains data-parallel under ``torchrun --nproc_per_node N -m pph train ...``, rank 0 alone
 writing the model and the curve.
@@ -17,14 +19,35 @@ import typer
 
 from pipeline.data.prepared import load_prepared
 from pipeline.errors import DataError
+from pipeline.pseudo.io import read_filtered, read_pseudo_for_training
 from pipeline.runtime import distributed
+from pipeline.train.online import OnlineSearchArgs, OnlineSetup
 from pipeline.train.run import train_recursion
 from pph import options as opt
 from pph.build import build_model_args, build_train_args, set_threads
-from pph.config import as_dict
+from pph.config import Config, ConfigError, as_dict
 from pph.data import build_hulls
 
 RESUME_DIR = Path(".pph-resume")
+
+
+def online_args(cfg: Config, recursion: str) -> OnlineSearchArgs | None:
+    """The online search's settings for ``recursion`` (None: r0, or ``search.online`` off)."""
+    search = cfg.search
+    if recursion == "r0" or not search.online:
+        return None
+    if not search.enabled:
+        raise ConfigError(
+            "params.yaml: field search.online: true needs search.enabled: true (plain "
+            "self-training has no search to run online)"
+        )
+    return OnlineSearchArgs(
+        every=search.online_every,
+        n_candidates=search.n_candidates,
+        sigma=search.sigma,
+        seed=search.seed,
+        threads=cfg.train.num_threads,
+    )
 
 
 @opt.stage_command(recursion="r0")
@@ -59,15 +82,17 @@ def _train(
     set_threads(cfg)
     hulls = build_hulls(cfg.data)
     prepared = load_prepared(data, hulls)
-    inputs, pseudo = [data], None
+    inputs, pseudo, online = [data], None, None
     if recursion != "r0":
         if labels is None or targets is None:
             raise DataError(f"train -r {recursion}: --labels and --targets are required for r > 0")
-        from pipeline.pseudo.io import read_pseudo_for_training
-
         unlabeled = prepared.subset(~prepared.is_labeled)
         pseudo = read_pseudo_for_training(labels, targets, unlabeled, hulls)
         inputs += [labels, targets]
+        args = online_args(cfg, recursion)
+        if args is not None:
+            filtered = read_filtered(labels, unlabeled, maps=("search_labels",))
+            online = OnlineSetup(args, filtered.search_labels, filtered.direction)
     train_recursion(
         prepared,
         hulls,
@@ -84,4 +109,5 @@ def _train(
         env=env,
         progress=common.progress,
         log=typer.echo,
+        online=online,
     )

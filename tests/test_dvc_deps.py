@@ -348,10 +348,12 @@ def test_every_dep_line_counts():
 def test_the_check_reads_imports_inside_functions_and_lazy_exports():
     reached = closure(ROOT, [MAIN, "stages.train"])
     assert "pipeline/runtime/numerics.py" in reached and "pph/cli.py" in reached
-    assert "pipeline/pseudo/io.py" in reached  # imported inside _train
+    assert "pipeline/pseudo/search.py" in reached  # the online search
     assert "pph/data.py" in reached and "stages/prepare.py" not in reached
     assert "pipeline/pseudo/mc.py" in reached  # engine.mc_predict, inside the function
-    assert "pipeline/pseudo/search.py" not in reached  # pipeline/pseudo/__init__ is lazy
+    evaluate = closure(ROOT, [MAIN, "stages.evaluate"])
+    assert "pipeline/pseudo/__init__.py" in evaluate
+    assert "pipeline/pseudo/search.py" not in evaluate  # pipeline/pseudo/__init__ is lazy
     assert "pipeline/pseudo/search.py" in closure(ROOT, ["stages.filter"])  # via labelling
 
 

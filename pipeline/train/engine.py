@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 import numpy as np
 import torch
@@ -151,6 +151,26 @@ def make_optimizer(model: PPHNet, args: TrainArgs) -> PortableAdamW:
 EpochCallback = Callable[[int, dict[str, float]], None]
 
 
+class StepTargets(Protocol):
+    """Targets computed inside training steps (:class:`pipeline.train.online.OnlineSearch`)."""
+
+    def due(self, step: int) -> bool:
+        """Whether step ``step`` of an epoch computes targets."""
+        ...
+
+    def apply(
+        self,
+        targets: Targets,
+        rows: np.ndarray,
+        keypoints_2d: torch.Tensor,
+        keypoints_3d: torch.Tensor,
+        epoch: int,
+        step: int,
+    ) -> Targets:
+        """The batch's targets given the step's predictions for training-set ``rows``."""
+        ...
+
+
 def train(
     model: PPHNet,
     data: TrainSet,
@@ -159,8 +179,13 @@ def train(
     start_epoch: int = 0,
     on_epoch_end: EpochCallback | None = None,
     progress: bool = True,
+    online: StepTargets | None = None,
 ) -> list[dict[str, float]]:
     """Train ``model`` in place from ``start_epoch`` to ``args.epochs``; returns epoch logs.
+
+    ``online`` (recursions r > 0): the steps it is due at take their pseudo-labeled samples'
+    2D targets from a search around the step's own predictions
+    (:mod:`pipeline.train.online`).
 
     ``on_epoch_end(epoch, log)`` runs after each epoch (checkpointing, curves) on every rank;
     under a process group the caller writes files on rank 0 only. A non-finite loss stops with
@@ -202,10 +227,15 @@ def train(
             disable=not progress or rank != 0,
             leave=False,
         )
-        for index in bar:
-            images, targets = to_tensors(data, distributed.local_slice(index, rank, world), device)
+        for step, index in enumerate(bar):
+            rows = distributed.local_slice(index, rank, world)
+            images, targets = to_tensors(data, rows, device)
             with torch.autocast(device.type, enabled=use_amp):
                 outputs = net(images, targets.class_mask)
+                if online is not None and online.due(step):
+                    targets = online.apply(
+                        targets, rows, outputs.keypoints_2d, outputs.keypoints_3d, epoch, step
+                    )
                 terms = scale_unlabeled(criterion(outputs, targets), args.w_unlabeled)
             check_finite(terms)
             total = weighted_total(terms, args.weights)

@@ -38,6 +38,7 @@ from pipeline.runtime.atomic import write_text
 from pipeline.runtime.fingerprint import fingerprint
 from pipeline.train.checkpoint import load_checkpoint, save_checkpoint
 from pipeline.train.engine import TrainArgs, make_optimizer, train
+from pipeline.train.online import OnlineSearch, OnlineSetup
 from pipeline.train.trainset import recursion_trainset
 
 CurveRows = list[dict[str, float]]  # one row per epoch: "epoch", "lr" and the mean loss terms
@@ -127,6 +128,7 @@ def train_recursion(
     env: distributed.DistEnv = distributed.DistEnv(0, 1, 0),
     progress: bool = True,
     log: Callable[[str], None] = print,
+    online: OnlineSetup | None = None,
 ) -> CurveRows:
     """Train recursion ``recursion``'s model; write ``model_path`` and ``curve_path`` (rank 0)
     and return the curve rows.
@@ -136,12 +138,27 @@ def train_recursion(
     only). ``input_paths``: the files ``prepared`` (first; named in errors) and ``pseudo`` were
     read from. ``init``: the checkpoint to start from, None for fresh weights. ``config`` (the
     resolved configuration) and ``recursion`` are stored in the model checkpoint; with the input
-    files, ``init`` and the world size they key the resume checkpoint.
+    files, ``init`` and the world size they key the resume checkpoint. ``online``: search the
+    pseudo-labeled samples' 2D targets inside the training steps (:mod:`pipeline.train.online`;
+    needs ``pseudo``).
 
     Raises :class:`DataError` when no sample is labeled, a category of ``hulls`` has no labeled
     sample, or (under torchrun) ``train_args.batch_size`` does not split over the ranks.
     """
     trainset = recursion_trainset(prepared, hulls, pseudo, input_paths[0])
+    searcher = None
+    if online is not None:
+        if pseudo is None:
+            raise DataError(f"train {recursion}: online search needs pseudo-labels (r > 0)")
+        unlabeled = prepared.subset(~prepared.is_labeled)
+        searcher = OnlineSearch(
+            hulls,
+            int(prepared.is_labeled.sum()),
+            list(unlabeled.categories),
+            online.search_labels,
+            online.direction,
+            online.args,
+        )
     if env.distributed:
         train_args = dataclasses.replace(
             train_args, device=distributed.device_for(train_args.device, env)
@@ -211,6 +228,7 @@ def train_recursion(
             start_epoch=start,
             on_epoch_end=on_epoch_end,
             progress=progress,
+            online=searcher,
         )
     finally:
         writer.wait()  # the last resume checkpoint is on disk (or its error raised)
@@ -228,6 +246,12 @@ def train_recursion(
         )
         resume_path.unlink(missing_ok=True)
     distributed.barrier()  # no rank returns before the model is written
+    if main and searcher is not None:
+        stats = searcher.stats
+        log(
+            f"online search: {stats.samples} sample-steps searched, "
+            f"{stats.moved / max(stats.keypoints, 1):.1%} of their keypoint targets moved"
+        )
     if main:
         last = rows[-1] if rows else {}
         log(f"wrote {model_path} (final loss_total {last.get('loss_total', float('nan')):.4f})")
