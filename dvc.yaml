@@ -334,6 +334,7 @@ stages:
         - train
         - search.online
         - search.online_every
+        - search.online_start_epoch
         - search.n_candidates
         - search.sigma
         - search.seed

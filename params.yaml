@@ -104,6 +104,8 @@ search:
   online: false              # true: train@rK also searches in its steps, around the model's
                              # current predictions (the paper's online search)
   online_every: 1            # with online: every k-th step searches, the rest use the targets
+  online_start_epoch: 0      # with online: the first epoch (0-based) that searches; a fresh
+                             # start predicts noise at first (pipeline/train/online.py)
 
 evaluate:
   batch_size: 64

@@ -157,6 +157,7 @@ class SearchSection:
     seed: int
     online: bool  # also search inside train@rK's steps (pipeline.train.online)
     online_every: int  # with online: every k-th step of an epoch searches (1: every step)
+    online_start_epoch: int  # with online: the first epoch (0-based) that searches
 
 
 @dataclass(frozen=True)

@@ -43,6 +43,7 @@ def online_args(cfg: Config, recursion: str) -> OnlineSearchArgs | None:
         )
     return OnlineSearchArgs(
         every=search.online_every,
+        start_epoch=search.online_start_epoch,
         n_candidates=search.n_candidates,
         sigma=search.sigma,
         seed=search.seed,

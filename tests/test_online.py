@@ -21,7 +21,7 @@ from tests.test_engine import HULLS as TRAIN_HULLS
 
 HULLS = load_hulls("synthetic", ["car", "chair"])
 SIZE = 64
-ARGS = OnlineSearchArgs(every=1, n_candidates=8, sigma=0.02, seed=3)
+ARGS = OnlineSearchArgs(every=1, start_epoch=0, n_candidates=8, sigma=0.02, seed=3)
 N_LAB = 3  # labeled rows first, then the pseudo-labeled ones
 # every training row's offline target (ground truth for the labeled rows)
 OFFLINE = torch.rand((N_LAB + 5, HULLS.num_keypoints, 2),
@@ -147,23 +147,27 @@ def test_the_train_stage_reads_the_online_settings():
 
     params = Path(__file__).resolve().parents[1] / "params.yaml"
     assert online_args(load_config(params), "r1") is None  # off by default
-    on = load_config(params, ["search.online=true", "search.online_every=4"])
+    on = load_config(params, ["search.online=true", "search.online_every=4",
+                              "search.online_start_epoch=3"])
     assert online_args(on, "r0") is None  # recursion 0 has no pseudo-labels
     args = online_args(on, "r2")
-    assert (args.every, args.n_candidates, args.sigma, args.seed, args.threads) == (
-        4, on.search.n_candidates, on.search.sigma, on.search.seed, on.train.num_threads)
+    assert (args.every, args.start_epoch, args.n_candidates, args.sigma, args.seed,
+            args.threads) == (4, 3, on.search.n_candidates, on.search.sigma, on.search.seed,
+                              on.train.num_threads)
     off = load_config(params, ["search.online=true", "search.enabled=false"])
     with pytest.raises(ConfigError, match=r"search\.online: true needs search\.enabled: true"):
         online_args(off, "r1")
 
 
 def test_due_and_settings_checks():
-    searcher = _searcher(OnlineSearchArgs(every=3, n_candidates=4, sigma=0.01, seed=0))
-    assert [s for s in range(8) if searcher.due(s)] == [0, 3, 6]
+    searcher = _searcher(OnlineSearchArgs(every=3, start_epoch=2, n_candidates=4, sigma=0.01,
+                                          seed=0))
+    assert [s for s in range(8) if searcher.due(2, s)] == [0, 3, 6]
+    assert not any(searcher.due(1, s) for s in range(8))  # before start_epoch
     categories, _, _, labels, direction = _scene()
     with pytest.raises(ValueError, match="invalid settings"):
         OnlineSearch(HULLS, N_LAB, categories, labels, direction,
-                     OnlineSearchArgs(every=0, n_candidates=4, sigma=0.01, seed=0))
+                     OnlineSearchArgs(every=0, start_epoch=0, n_candidates=4, sigma=0.01, seed=0))
     with pytest.raises(ValueError, match="uint8"):
         OnlineSearch(HULLS, N_LAB, categories, labels.astype(np.int64), direction, ARGS)
     with pytest.raises(ValueError, match="direction"):
@@ -183,7 +187,8 @@ def _train(tmp_path, name, online):
     unlabeled = DATA.subset(~DATA.is_labeled)
     setup = None
     if online:
-        setup = OnlineSetup(OnlineSearchArgs(every=1, n_candidates=4, sigma=0.02, seed=0),
+        setup = OnlineSetup(OnlineSearchArgs(every=1, start_epoch=1, n_candidates=4, sigma=0.02,
+                                             seed=0),
                             unlabeled.segmentation.copy(), np.ones(len(unlabeled), np.int8))
     train_recursion(
         DATA, TRAIN_HULLS, None if online == "no-pseudo" else pseudo_inputs(DATA), MODEL_ARGS,

@@ -154,8 +154,8 @@ EpochCallback = Callable[[int, dict[str, float]], None]
 class StepTargets(Protocol):
     """Targets computed inside training steps (:class:`pipeline.train.online.OnlineSearch`)."""
 
-    def due(self, step: int) -> bool:
-        """Whether step ``step`` of an epoch computes targets."""
+    def due(self, epoch: int, step: int) -> bool:
+        """Whether step ``step`` of epoch ``epoch`` computes targets."""
         ...
 
     def apply(
@@ -232,7 +232,7 @@ def train(
             images, targets = to_tensors(data, rows, device)
             with torch.autocast(device.type, enabled=use_amp):
                 outputs = net(images, targets.class_mask)
-                if online is not None and online.due(step):
+                if online is not None and online.due(epoch, step):
                     targets = online.apply(
                         targets, rows, outputs.keypoints_2d, outputs.keypoints_3d, epoch, step
                     )

@@ -1,20 +1,27 @@
 """Online pseudo-target search: the exploration-exploitation search run inside training steps.
 
 The paper (sec. 4.2) searches at every training step around the network's current 2D
-predictions, so a pseudo-labeled sample's target follows the model as it learns. The ``search``
-stage still writes the initial, versioned targets (an offline search around the previous
-model's MC predictions); with :class:`OnlineSearch` a training step ``s`` of an epoch with
-``s % every == 0`` replaces the 2D targets of its pseudo-labeled samples by one search round
-(:func:`pipeline.pseudo.search.search_pseudo_targets`, eqs. 6-8) around that step's own
-predictions (detached), against the samples' filtered search labels (``L_E`` before plane
-agreement, as the offline search uses) and with depths of the step's lifted 3D keypoints in
-the filtered direction (``+1`` predicted, ``-1`` reversed). Steps in between use the offline
-targets; nothing carries over from one step to the next, so a resumed run equals an
-uninterrupted one.
+predictions, so a pseudo-labeled sample's target follows the model as it learns. The
+``search`` stage still writes the initial, versioned targets (an offline search around the
+previous model's MC predictions). With :class:`OnlineSearch`, a training step ``s`` of an
+epoch ``e >= start_epoch`` with ``s % every == 0`` replaces the 2D targets of its
+pseudo-labeled samples by one search round (eqs. 6-8,
+:func:`pipeline.pseudo.search.search_pseudo_targets`) around that step's own predictions
+(detached), against the samples' filtered search labels (``L_E`` before plane agreement, as
+the offline search uses), with the depths of the step's lifted 3D keypoints in the filtered
+direction (``+1`` predicted, ``-1`` reversed). The other steps, and the epochs before
+``start_epoch``, use the offline targets. Nothing carries over from one step to the next, so
+a resumed run equals an uninterrupted one.
+
+The paper's recursions continue training the previous model, whose predictions are already
+sound. A recursion trained from scratch (``train.fresh_start_each_recursion``) predicts noise
+at first, and a search around noise teaches nothing (measured: r1 test MPJPE 20.2 px against
+15.2 with the offline targets); ``start_epoch`` lets such a run learn from the offline targets
+first.
 
 Noise: sample ``row`` of the training set at step ``s`` of epoch ``e`` draws its candidates'
-offsets from ``np.random.default_rng([seed, e, s, row])``, so its target does not depend on the
-batch it shares, on the rank that trains it or on the world size.
+offsets from ``np.random.default_rng([seed, e, s, row, _STREAM])``, so its target does not
+depend on the batch it shares, on the rank that trains it or on the world size.
 """
 
 from __future__ import annotations
@@ -38,6 +45,7 @@ class OnlineSearchArgs:
     """Settings of the online search (the ``search`` section's, resolved by pph.build)."""
 
     every: int  # search at the steps s of an epoch with s % every == 0 (1: every step)
+    start_epoch: int  # the first epoch (0-based) that searches; before it, offline targets
     n_candidates: int  # n_Q
     sigma: float  # noise std, normalised image coordinates
     seed: int
@@ -91,7 +99,8 @@ class OnlineSearch:
             raise ValueError(f"OnlineSearch: square images expected, got {search_labels.shape}")
         if np.asarray(direction).shape != (n,):
             raise ValueError(f"OnlineSearch: direction must have shape ({n},)")
-        if args.every < 1 or args.n_candidates < 0 or not args.sigma >= 0 or args.threads < 1:
+        bad = args.every < 1 or args.start_epoch < 0 or args.n_candidates < 0
+        if bad or not args.sigma >= 0 or args.threads < 1:
             raise ValueError(f"OnlineSearch: invalid settings {args}")
         unknown = sorted(set(categories) - set(hulls.category_names))
         if unknown:
@@ -104,9 +113,9 @@ class OnlineSearch:
         self.args = args
         self.stats = OnlineStats()
 
-    def due(self, step: int) -> bool:
-        """Whether step ``step`` of an epoch searches."""
-        return step % self.args.every == 0
+    def due(self, epoch: int, step: int) -> bool:
+        """Whether step ``step`` of epoch ``epoch`` (both 0-based) searches."""
+        return epoch >= self.args.start_epoch and step % self.args.every == 0
 
     def _noise(self, rows: np.ndarray, n_kp: int, epoch: int, step: int, width: int) -> np.ndarray:
         parts = [
