@@ -27,10 +27,9 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-from benchmarks.settings import ROOT, bench_main, committed_params, cpu_name
+from benchmarks.settings import ROOT, bench_main, committed_params, cpu_name, timed_run
 from pipeline.runtime.numerics import AVX2_ENV
 
 DATA_SETS = (
@@ -108,12 +107,7 @@ def _stage(
 ) -> float:
     """Run ``pph <args> --no-progress`` on the committed params with ``sets``; its seconds."""
     cmd = [*wrapper, *_cli(*args, "--no-progress", params=tmp / SETTINGS, sets=sets)]
-    t0 = time.perf_counter()
-    res = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True)
-    seconds = time.perf_counter() - t0
-    if res.returncode != 0:
-        raise SystemExit(f"bench_numerics: {tag} failed:\n{res.stderr[-2000:]}")
-    return seconds
+    return timed_run(cmd, tmp, env, f"bench_numerics: {tag}")
 
 
 def infer(

@@ -17,10 +17,8 @@ Run after ``make repro``: ``python -m benchmarks.bench_recursion``; writes
 from __future__ import annotations
 
 import os
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 from benchmarks.settings import (
@@ -30,6 +28,7 @@ from benchmarks.settings import (
     bench_main,
     committed_params,
     reference_checkout,
+    timed_run,
 )
 
 GOAL_SECONDS = 120.0
@@ -137,12 +136,7 @@ def stage_commands(out: Path, params: Path) -> list[tuple[str, list[str]]]:
 def _timed(cmd: list[str], cwd: Path, code: Path) -> float:
     """Seconds that ``cmd`` takes with ``code`` first on the path (it runs from ``cwd``)."""
     env = {**os.environ, "PYTHONPATH": str(code)}
-    start = time.perf_counter()
-    res = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
-    seconds = time.perf_counter() - start
-    if res.returncode != 0:
-        raise RuntimeError(f"bench_recursion: {' '.join(cmd[2:5])} failed:\n{res.stderr[-2000:]}")
-    return seconds
+    return timed_run(cmd, cwd, env, f"bench_recursion: {' '.join(cmd[2:5])} ({code})")
 
 
 def _summary(times: dict[str, float]) -> dict:

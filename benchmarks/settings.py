@@ -74,6 +74,16 @@ def reference_checkout(dest: Path, rev: str = REFERENCE) -> Iterator[Path | None
         )
 
 
+def timed_run(cmd: list[str], cwd: Path, env: dict[str, str], what: str) -> float:
+    """Wall seconds of the command ``cmd``; a failure stops the benchmark, naming ``what``."""
+    start = time.perf_counter()
+    res = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
+    seconds = time.perf_counter() - start
+    if res.returncode != 0:
+        raise SystemExit(f"{what} failed:\n{res.stderr[-2000:]}")
+    return seconds
+
+
 def cpu_name() -> str:
     """The CPU's model name (``/proc/cpuinfo``), else what :mod:`platform` knows."""
     try:
