@@ -80,8 +80,10 @@ def train(
     batch: int | None,
     env: dict[str, str],
     wrapper: tuple[str, ...] = (),
+    params: Path | None = None,
 ) -> tuple[float, str]:
-    """Seconds and checkpoint SHA-256 of one ``train -r r0`` run of ``steps`` steps."""
+    """Seconds and checkpoint SHA-256 of one ``train -r r0`` run of ``steps`` steps, on
+    ``params`` (default: the committed params.yaml)."""
     sets = (
         *DATA_SETS,
         f"data.image_size={image_size}",
@@ -93,7 +95,7 @@ def train(
     out = tmp / tag / "model.pt"
     shutil.rmtree(tmp / ".pph-resume", ignore_errors=True)
     args = ("--data", str(data), "--out", str(out), "--curve", str(tmp / tag / "log.csv"))
-    seconds = _stage(tmp, tag, ("train", "-r", "r0", *args), sets, env, wrapper)
+    seconds = _stage(tmp, tag, ("train", "-r", "r0", *args), sets, env, wrapper, params)
     return seconds, hashlib.sha256(out.read_bytes()).hexdigest()
 
 
@@ -104,9 +106,12 @@ def _stage(
     sets: tuple[str, ...],
     env: dict[str, str],
     wrapper: tuple[str, ...],
+    params: Path | None = None,
 ) -> float:
-    """Run ``pph <args> --no-progress`` on the committed params with ``sets``; its seconds."""
-    cmd = [*wrapper, *_cli(*args, "--no-progress", params=tmp / SETTINGS, sets=sets)]
+    """Run ``pph <args> --no-progress`` on ``params`` (default: the committed params) with
+    ``sets``; its seconds."""
+    params = tmp / SETTINGS if params is None else params
+    cmd = [*wrapper, *_cli(*args, "--no-progress", params=params, sets=sets)]
     return timed_run(cmd, tmp, env, f"bench_numerics: {tag}")
 
 
@@ -126,16 +131,22 @@ def infer(
 
 
 def step_seconds(
-    tmp: Path, data: Path, envs: dict[str, dict[str, str]], repeats: int
+    tmp: Path,
+    data: Path,
+    envs: dict[str, dict[str, str]],
+    repeats: int,
+    params: dict[str, Path] | None = None,
 ) -> dict[str, list[float]]:
     """Seconds per training step (64 px, the committed batch) of the train stage run in each of
     ``envs``, interleaved ``repeats`` times: ``(t(LONG) - t(SHORT)) / (LONG - SHORT)``, so the
-    stage's start-up does not count."""
+    stage's start-up does not count. ``params`` names another params file for some of them (a
+    reference commit's code reads its own)."""
     per_step: dict[str, list[float]] = {name: [] for name in envs}
     for _ in range(repeats):
         for name, env in envs.items():
-            short, _ = train(tmp, data, f"t-{name}", SHORT, 64, None, env)
-            long_, _ = train(tmp, data, f"t-{name}", LONG, 64, None, env)
+            own = (params or {}).get(name)
+            short, _ = train(tmp, data, f"t-{name}", SHORT, 64, None, env, params=own)
+            long_, _ = train(tmp, data, f"t-{name}", LONG, 64, None, env, params=own)
             per_step[name].append((long_ - short) / (LONG - SHORT))
     return per_step
 

@@ -5,8 +5,9 @@
   steps; a step's time is the difference over ``LONG - SHORT``, so the stage's start-up and
   data loading do not count; images per second = batch / step time. The same commands run from
   a git worktree of ``REFERENCE`` (the code before the throughput work: torch's dropout and
-  AdamW, concatenated CoordConv channels, a cross-entropy per loss term), interleaved with
-  today's, ``REPEATS`` times (medians; the machine's load varies). Without git or that commit
+  AdamW, concatenated CoordConv channels, a cross-entropy per loss term) on that commit's own
+  ``params.yaml`` (its config refuses keys added since), interleaved with today's,
+  ``REPEATS`` times (medians; the machine's load varies). Without git or that commit
   the reference is skipped, and the JSON says so.
 * **where the time goes**: in this process, the same model and batch, each step split into
   batch assembly, forward, loss, backward and optimizer (wall time; medians over the steps),
@@ -53,10 +54,11 @@ PHASES = ("batch", "forward", "loss", "backward", "optimizer")
 def throughput(tmp: Path, data: Path, batch: int, repeats: int) -> dict:
     """Seconds per step of today's code and of ``REFERENCE``'s, interleaved."""
     with reference_checkout(tmp / "reference") as reference:
-        envs = {"today": stage_env("avx2")}
+        envs, params = {"today": stage_env("avx2")}, {}
         if reference:
             envs["reference"] = stage_env("avx2", {"PYTHONPATH": str(reference)})
-        per_step = step_seconds(tmp, data, envs, repeats)
+            params["reference"] = reference / "params.yaml"  # its config knows only its keys
+        per_step = step_seconds(tmp, data, envs, repeats, params)
     med = {side: statistics.median(v) for side, v in per_step.items()}
     out = {
         "seconds_per_step": per_step,
