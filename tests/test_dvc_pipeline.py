@@ -124,23 +124,35 @@ def _at(*names: str) -> set[str]:
 
 
 @pytest.mark.parametrize(
-    "module, direct, stale",
+    "module, direct, stale, untouched",
     [
-        # imported by pipeline/pseudo/labelling.py, hence by filter too; never by training (the lazy
-        # pipeline/pseudo/__init__.py), so train_r0 and what only follows it stay clean
+        # imported by pipeline/pseudo/labelling.py, hence by filter and search; never by training
+        # (the lazy pipeline/pseudo/__init__.py), so train_r0 and what only follows it stay clean
         (
-            "pipeline/pseudo/search.py",
+            "pipeline/pseudo/agreement.py",
             _at("filter", "search"),
             _at("filter", "search", "train", "evaluate") | {"infer@r2", "infer@r3", "report"},
+            {"prepare", "train_r0", "infer@r1"},
+        ),
+        # the search is also the train stage's (search.online), r0's included: all but the data
+        (
+            "pipeline/pseudo/search.py",
+            _at("filter", "search", "train") | {"train_r0"},
+            _at("infer", "filter", "search", "train", "evaluate")
+            | {"train_r0", "evaluate_r0", "report"},
+            {"prepare", "baseline"},
         ),
         (
             "pipeline/eval/evaluation.py",
             {"baseline", "evaluate_r0", "report"} | _at("evaluate"),
             {"baseline", "evaluate_r0", "report"} | _at("evaluate"),
+            {"prepare", "train_r0", "infer@r1"},
         ),
     ],
 )
-def test_editing_a_module_marks_its_stages_and_what_follows_stale(repo, module, direct, stale):
+def test_editing_a_module_marks_its_stages_and_what_follows_stale(
+    repo, module, direct, stale, untouched
+):
     path = repo / module
     original = path.read_bytes()
     try:
@@ -150,7 +162,7 @@ def test_editing_a_module_marks_its_stages_and_what_follows_stale(repo, module, 
         path.write_bytes(original)
     assert changed == direct  # the stages whose deps cover the module, and no other
     assert downstream(repo, changed) == stale
-    assert not {"prepare", "train_r0", "infer@r1"} & downstream(repo, changed)
+    assert not untouched & downstream(repo, changed)
     assert stale_stages(repo) == set()  # restored: clean again for the other tests
 
 
