@@ -18,6 +18,7 @@ or returning before the model exists. The caller shuts the process group down.
 
 from __future__ import annotations
 
+import copy
 import csv
 import dataclasses
 import io
@@ -56,17 +57,6 @@ def write_curve(path: str | Path, rows: CurveRows) -> None:
     write_text(path, buf.getvalue())
 
 
-def _detached_copy(value: Any) -> Any:
-    """``value`` with every tensor cloned (dicts, lists and tuples rebuilt; the rest shared)."""
-    if isinstance(value, torch.Tensor):
-        return value.detach().clone()
-    if isinstance(value, dict):
-        return {k: _detached_copy(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return type(value)(_detached_copy(v) for v in value)
-    return value
-
-
 class BackgroundWriter:
     """Saves checkpoints on a thread, one at a time, from copies taken when they are handed in.
 
@@ -80,7 +70,7 @@ class BackgroundWriter:
 
     def save(self, path: Path, payload: dict[str, Any]) -> None:
         self.wait()
-        snapshot = _detached_copy(payload)
+        snapshot = copy.deepcopy(payload)  # tensors cloned, dicts and lists rebuilt
 
         def write() -> None:
             try:
