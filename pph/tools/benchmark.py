@@ -3,6 +3,7 @@
     pph benchmark plan                 # the experiments and their `dvc exp run` lines
     pph benchmark run                  # run them one after another (hours on 2 cores)
     pph benchmark run --only bench-f10 --only bench-no-search
+    pph benchmark curve f100 --fraction 1.0   # a labeled-only learning curve (validation split)
     pph benchmark report               # reports/benchmark.md, .json and figures
 
 Every experiment is ``dvc exp run -n NAME -S <profiles/benchmark.yaml> -S <its own keys>``
@@ -26,6 +27,7 @@ from typing import Annotated
 import typer
 
 from pipeline.errors import UserError
+from pipeline.report.curves import curves_markdown, plot_learning_curves
 from pipeline.report.study import (
     RunSpec,
     diagnostics_markdown,
@@ -37,6 +39,7 @@ from pipeline.report.study import (
 )
 from pipeline.runtime.atomic import write_bytes, write_text
 from pph.config import load_config, profile_overrides
+from pph.options import user_errors
 from pph.tools.profile import hydra_value
 
 app = typer.Typer(help="Semi-supervised benchmark: DVC experiments and their report.",
@@ -49,6 +52,8 @@ SELF_TRAINING = "bench-no-search"
 RECURSIONS = ("r0", "r1", "r2", "r3")
 STAGE_FILES = {"metrics": "metrics.json", "filter": "filter.json", "search": "search.json"}
 TIMINGS = Path("reports/benchmark/timings.json")
+CURVES = Path("reports/benchmark/curves")
+CONVERGED = 0.05  # the budget: doubling it changes the 100 % model's 2D L2 by less than this
 # The previous default of the recursions, run beside the default at 5, 10 and 50 % labels.
 FINETUNE = ("train.fresh_start_each_recursion=false", "train.recursion_epochs=5",
             "train.recursion_lr=0.0001")
@@ -159,6 +164,108 @@ def run_command(
         typer.echo(f"{spec.name}: {timings[spec.name]:.0f} s", err=True)
 
 
+def _budgets(text: str) -> list[int]:
+    try:
+        budgets = sorted({int(v) for v in text.split(",") if v.strip()})
+    except ValueError:
+        raise UserError(f"--steps {text!r}: expected comma-separated step counts") from None
+    if not budgets:
+        raise UserError(f"--steps {text!r}: expected at least one step count")
+    return budgets
+
+
+def curve_record(name: str, fraction: float, val_fraction: float, seed: int,
+                 settings: dict, points: list[dict], complete: bool) -> dict:
+    """The JSON of one learning curve, with the budgets chosen on its validation split."""
+    from pipeline.eval.curve import best_budget, converged_budget, doubling_changes
+
+    record = {"name": name, "labeled_fraction": fraction, "val_fraction": val_fraction,
+              "seed": seed, "settings": settings, "complete": complete, "points": points}
+    if points:
+        record["choice"] = {
+            "best_val_l2_steps": best_budget(points, "val"),
+            "converged_val_l2_steps": converged_budget(points, CONVERGED, "val"),
+            "converged_test_l2_steps": converged_budget(points, CONVERGED, "test"),
+            **{f"doubling_change_{split}_l2": {str(b): c for b, c in
+                                               doubling_changes(points, split).items()}
+               for split in ("val", "test")},
+            "tolerance": CONVERGED,
+        }
+    return record
+
+
+@app.command("curve")
+@user_errors
+def curve_command(
+    name: Annotated[str, typer.Argument(help="curve name: reports/benchmark/curves/NAME.json")],
+    fraction: Annotated[float, typer.Option(help="labeled fraction of the training split")],
+    steps: Annotated[str, typer.Option(help="budgets to evaluate, comma-separated")] = (
+        "400,800,1600,3200"),
+    val_fraction: Annotated[float, typer.Option(
+        help="share of each category's labeled samples held out for validation")] = 0.2,
+    data: Annotated[Path, typer.Option(help="prepared data (train/test.parquet)")] = Path(
+        "data/prepared"),
+    out_dir: Annotated[Path, typer.Option(help="where the curve JSON goes")] = CURVES,
+    progress: Annotated[bool, typer.Option(help="progress bars")] = True,
+) -> None:
+    """Train a labeled-only model (recursion 0) on the benchmark profile for the largest
+    budget and evaluate it after each on a validation split carved from the labeled training
+    samples, and on the test split (one run; writes the curve after every point)."""
+    from pipeline.data.prepared import load_prepared
+    from pipeline.eval.curve import curve_split, learning_curve
+    from pph.build import build_model_args, build_train_args, set_threads
+    from pph.data import build_hulls
+
+    budgets = _budgets(steps)
+    sets = [f"{k}={hydra_value(v)}" for k, v in profile_overrides(PROFILE)]
+    cfg = load_config("params.yaml", [*sets, f"data.labeled_fraction={fraction!r}"])
+    set_threads(cfg)
+    hulls = build_hulls(cfg.data)
+    train_data, validation = curve_split(
+        load_prepared(data / "train.parquet", hulls), fraction, val_fraction, cfg.data.seed)
+    test_data = load_prepared(data / "test.parquet", hulls)
+    train_args = build_train_args(cfg, "r0")
+    settings = {"batch_size": train_args.batch_size, "lr": train_args.lr,
+                "steps_per_epoch": train_args.steps_per_epoch, "seed": train_args.seed,
+                "n_train_labeled": int(train_data.is_labeled.sum()),
+                "n_val": len(validation), "n_test": len(test_data), "data": str(data)}
+    out = out_dir / f"{name}.json"
+    typer.echo(f"curve {name}: {settings['n_train_labeled']} labeled samples to train on, "
+               f"{len(validation)} to validate, budgets {budgets}", err=True)
+
+    def write(points: list[dict], complete: bool = False) -> None:
+        record = curve_record(name, fraction, val_fraction, cfg.data.seed, settings, points,
+                              complete)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        write_text(out, json.dumps(record, indent=2, sort_keys=True) + "\n")
+        last = points[-1] if points and not complete else None
+        if last is not None:
+            typer.echo(f"  {last['steps']} steps: val L2 {last['val']['l2_all']:.2f}, "
+                       f"test L2 {last['test']['l2_all']:.2f}, MPJPE "
+                       f"{last['test']['mpjpe']:.2f} ({last['wall_s']:.0f} s)", err=True)
+
+    points = learning_curve(
+        train_data, test_data, validation, hulls, build_model_args(cfg, hulls), train_args,
+        budgets, eval_batch_size=cfg.evaluate.batch_size, progress=progress, on_point=write)
+    write(points, complete=True)
+    typer.echo(f"wrote {out}")
+
+
+def read_curves(directory: Path) -> list[dict]:
+    """The learning-curve records of ``directory`` (``pph benchmark curve``), by name."""
+    records = []
+    for path in sorted(directory.glob("*.json")):
+        try:
+            record = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise UserError(f"{path}: not JSON ({exc})") from None
+        missing = [k for k in ("name", "labeled_fraction", "settings", "points") if k not in record]
+        if missing:
+            raise UserError(f"{path}: not a learning curve (no {', '.join(missing)})")
+        records.append(record)
+    return records
+
+
 def experiment_refs() -> dict[str, str]:
     """Experiment name -> newest Git ref under ``refs/exps``."""
     out = _git("for-each-ref", "--sort=-committerdate", "--format=%(refname)",
@@ -241,6 +348,7 @@ def _departures() -> list[tuple[str, str]]:
 
 
 @app.command("report")
+@user_errors
 def report_command(
     out: Annotated[Path, typer.Option(help="Markdown report")] = Path("reports/benchmark.md"),
     json_out: Annotated[Path, typer.Option(help="JSON summary")] = Path("reports/benchmark.json"),
@@ -261,6 +369,8 @@ def report_command(
     diag = search_diagnostics(refs[REFERENCE]) if REFERENCE in refs else {}
     summary["search_diagnostics"] = {REFERENCE: diag}
     summary["refs"] = {k: refs[k] for k in runs}
+    curves = read_curves(CURVES)
+    summary["learning_curves"] = curves
     total = sum(summary["timings_s"].values())
     timing_lines = "\n".join(
         f"- {k}: {v / 60:.1f} min" for k, v in summary["timings_s"].items())
@@ -273,7 +383,8 @@ def report_command(
             "segmentation branch, as in the paper). Metrics are on the test split, per "
             "category then averaged, in pixels of the 64 px images. Runs found: "
             f"{', '.join(runs)}."),
-        "sections": [("Time", (f"Measured wall time of `pph benchmark run` per experiment "
+        "sections": [("Learning curves", curves_markdown(curves)),
+                     ("Time", (f"Measured wall time of `pph benchmark run` per experiment "
                                f"(2 CPU cores), {total / 60:.0f} min in all:\n" + timing_lines)
                       if timing_lines else "No timings recorded."),
                      (f"Search choices ({REFERENCE})",
@@ -285,6 +396,8 @@ def report_command(
     figures.mkdir(parents=True, exist_ok=True)
     write_bytes(figures / "recursions.png", plot_test_curves(summary, specs))
     write_bytes(figures / "unlabeled.png", plot_unlabeled_curves(summary, specs))
+    if curves:
+        write_bytes(figures / "curves.png", plot_learning_curves(curves))
     write_text(json_out, json.dumps(summary, indent=2, sort_keys=True) + "\n")
     write_text(out, render_markdown(summary, meta))
     typer.echo(f"wrote {out}, {json_out}, {figures}/recursions.png, {figures}/unlabeled.png "
