@@ -24,6 +24,7 @@ from pipeline.report.gallery import (
     recursion_gallery,
     samples_strip,
 )
+from pipeline.report.seeds import SELF_TRAINING_SEED
 from pipeline.report.study import (
     RunSpec,
     gap_closed,
@@ -72,6 +73,7 @@ SPECS = [
     RunSpec("f100", "fraction", "100 %", 1.0),
     RunSpec("nos", "ablation", "no search", 0.1),
     RunSpec("seed1", "seed", "seed 1", 0.1, seed=1),
+    RunSpec("nos1", SELF_TRAINING_SEED, "no search, seed 1", 0.1, seed=1),
     RunSpec("f05", "fraction", "full", 0.05),
 ]
 
@@ -89,33 +91,58 @@ def test_summary_goals_and_report():
         "f100": {"r0": {"metrics": _metrics(12.0, 8.0)}},
         "nos": _run([16.0, 16.0, 16.2, 16.4], [12.0, 12.1, 12.2, 12.3]),
         "seed1": _run([16.4, 15.2, 14.4, 13.9], [12.2, 11.6, 11.1, 10.8]),
+        "nos1": _run([16.4, 16.3, 16.5, 16.6], [12.2, 12.2, 12.3, 12.4]),
     }
     s = summarise(SPECS, runs, 0.1, "nos", "f10")
     assert s["missing"] == ["f05"]
-    goals = {g["goal"].split(" ")[0] + str(i): g for i, g in enumerate(s["goals"])}
-    gap_mpjpe, gap_l2 = s["goals"][0], s["goals"][1]
-    assert gap_mpjpe["measured"] == pytest.approx((16 - 13.5) / (16 - 12))
+    gap_mpjpe, gap_l2, step_mpjpe, step_l2, step_miou, rel, pseudo = s["goals"]
+    assert step_l2["met"] is True
+    # means over the two full-method seeds: r0 16.2, final 13.7; 100 % model 12.0
+    assert gap_mpjpe["measured"] == pytest.approx((16.2 - 13.7) / (16.2 - 12.0))
     assert gap_mpjpe["met"] is True
-    assert gap_l2["measured"] == pytest.approx((12 - 10.5) / (12 - 8))
+    assert gap_l2["measured"] == pytest.approx((12.1 - 10.65) / (12.1 - 8.0))
     assert gap_l2["met"] is False
-    # finals 13.5 and 13.9: sample std 0.2828; worst step -0.5 <= 2 * std
-    assert s["spread"]["mpjpe"]["final_std"] == pytest.approx(np.std([13.5, 13.9], ddof=1))
-    assert s["goals"][2]["met"] is True
-    rel = s["goals"][4]
-    assert rel["measured"] == pytest.approx((16.4 - 13.5) / 16.4) and rel["met"] is True
-    assert s["goals"][5]["met"] is True  # accuracy, mIoU rise; target error falls
-    assert len(goals) == 6
+    # every step improves MPJPE on both seeds: met; the worst step is the last (-0.5, -0.5)
+    assert step_mpjpe["met"] is True and step_mpjpe["measured"]["step"] == "r2->r3"
+    assert step_mpjpe["measured"]["mean"] == pytest.approx(-0.5)
+    assert step_miou["met"] is True  # mIoU rises by 0.01 per recursion on both seeds
+    st_mean, full_mean = (16.4 + 16.6) / 2, (13.5 + 13.9) / 2
+    assert rel["measured"] == pytest.approx((st_mean - full_mean) / st_mean)
+    assert rel["met"] is True and "2 paired" in rel["shown"]
+    assert pseudo["met"] is True  # accuracy, mIoU rise; target error falls, every recursion
+    paired = s["seeds"]["mpjpe"]["paired"]
+    assert paired["per_seed"] == pytest.approx({0: 16.4 - 13.5, 1: 16.6 - 13.9})
+    assert paired["all_favour_full"] is True
+    assert s["seeds"]["mpjpe"]["full"]["std"] == pytest.approx(np.std([13.5, 13.9], ddof=1))
     assert [r["labeled_fraction"] for r in s["table"]] == [0.1, 1.0]
     assert s["spread"]["mpjpe"]["gains"] == pytest.approx([-2.5, -2.5])
+    assert s["spread"]["mpjpe"]["final_std"] == pytest.approx(np.std([13.5, 13.9], ddof=1))
     row = next(r for r in s["table"] if r["name"] == "f10")
     assert (row["mpjpe_r0"], row["mpjpe_final"], row["recursions"]) == (16.0, 13.5, 3)
     md = render_markdown(s, {"title": "T", "intro": "i", "sections": [("Departures", "d")]})
     assert "| 10% | 3 | 16.00 | 13.50 | 8.00 | 6.75 |" in md
     assert "| no search | 16.40 |" in md
+    assert "| MPJPE | paired difference | 2.90 | 2.70 | 2.80 | 0.14 |" in md
     assert "## Departures" in md and "Planned but without results: f05." in md
     for png in (plot_test_curves(s, SPECS), plot_unlabeled_curves(s, SPECS)):
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     json.dumps(s)  # JSON-able
+
+
+def test_a_step_worse_than_its_seed_noise_and_a_seed_where_self_training_wins_fail():
+    runs = {
+        "f10": _run([16.0, 15.0, 15.5, 13.5], [12.0, 11.5, 11.0, 10.5]),
+        "f100": {"r0": {"metrics": _metrics(12.0, 8.0)}},
+        "nos": _run([16.0, 16.0, 16.2, 16.4], [12.0, 12.1, 12.2, 12.3]),
+        "seed1": _run([16.4, 15.2, 15.8, 13.9], [12.2, 11.6, 11.1, 10.8]),
+        "nos1": _run([16.4, 14.0, 13.8, 13.6], [12.2, 12.2, 12.3, 12.4]),
+    }
+    s = summarise(SPECS, runs, 0.1, "nos", "f10")
+    _, _, step_mpjpe, _, _, rel, _ = s["goals"]
+    # r1 -> r2: +0.5 and +0.6 on the two seeds, std 0.07: worse by more than the noise
+    assert step_mpjpe["met"] is False and step_mpjpe["measured"]["step"] == "r1->r2"
+    assert s["seeds"]["mpjpe"]["paired"]["all_favour_full"] is False
+    assert rel["met"] is False
 
 
 def test_training_variants_sit_beside_the_default_of_their_fraction():
@@ -149,9 +176,13 @@ def test_regression_is_flagged():
             "f100": {"r0": {"metrics": _metrics(12.0, 8.0)}},
             "seed1": _run([16.1, 15.1, 16.4, 16.1], [12.0, 11.1, 11.4, 11.3])}
     s = summarise(SPECS, runs, 0.1, "nos", "f10")
-    assert s["goals"][2]["measured"] == pytest.approx(1.5) and s["goals"][2]["met"] is False
-    assert s["goals"][4]["met"] is None  # no self-training run
-    assert s["goals"][5]["measured"]["certain-pixel accuracy rises"] is False
+    # r1 -> r2: +1.5 and +1.3, mean +1.4 against a seed std of 0.14
+    step = s["goals"][2]["measured"]
+    assert step["mean"] == pytest.approx(1.4) and step["std"] == pytest.approx(0.1414, abs=1e-4)
+    assert s["goals"][2]["met"] is False
+    assert s["goals"][5]["met"] is None  # no self-training run
+    assert s["goals"][6]["measured"]["certain-pixel accuracy"] is False
+    assert s["goals"][6]["met"] is False
 
 
 def _slow_direction_accuracy(direction, pred, gt):
@@ -336,3 +367,45 @@ def test_gallery_shows_each_step_of_the_tiny_run(tiny_pipeline):
     assert decoded.shape[:2] == (HEADER + 2 + 5 * (tile + 2), 2 + len(STEPS) * (tile + 2))
     assert "![r1 gallery](galleries/r1.png)" in report.summary_md
     assert "![the same samples across recursions](galleries/samples.png)" in report.summary_md
+
+
+def test_a_run_made_with_other_settings_than_the_plan_is_found(tmp_path, monkeypatch):
+    """The report leaves out an experiment whose ref's params.yaml lacks one of the plan's
+    overrides (e.g. it ran before the budget changed), and says which."""
+    import shutil
+    import subprocess
+
+    import yaml
+
+    from pph.tools.benchmark import exp_settings, plan, settings_mismatch
+
+    spec = next(s for s in plan() if s.name == "bench-no-search")
+    with open("params.yaml") as fh:
+        params = yaml.safe_load(fh)
+    for setting in exp_settings(spec):
+        key, value = setting.split("=", 1)
+        *path, last = key.split(".")
+        node = params
+        for part in path:
+            node = node[part]
+        node[last] = yaml.safe_load(value)
+
+    def git(*args):
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    git("init", "-q")
+    git("config", "user.email", "t@t")
+    git("config", "user.name", "t")
+    for name, epochs in (("now", params["train"]["recursion_epochs"]), ("before", 3)):
+        params["train"]["recursion_epochs"] = epochs
+        (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+        git("add", "-A")
+        git("commit", "-qm", name)
+        git("update-ref", f"refs/exps/x/{name}", "HEAD")
+    shutil.copytree("profiles", tmp_path / "profiles")  # the plan reads them from the cwd
+    monkeypatch.chdir(tmp_path)
+    assert settings_mismatch("refs/exps/x/now", spec) == []
+    planned = dict(s.split("=", 1) for s in exp_settings(spec))["train.recursion_epochs"]
+    assert settings_mismatch("refs/exps/x/before", spec) == [
+        f"train.recursion_epochs=3 (plan: {planned})"]
+    assert settings_mismatch("refs/exps/x/missing", spec) == ["params.yaml (not in the ref)"]

@@ -154,8 +154,8 @@ def test_read_curves_names_the_file_it_cannot_use(tmp_path):
     (tmp_path / "a.json").write_text(json.dumps(_record("a", 0.1)))
     assert [r["name"] for r in read_curves(tmp_path)] == ["a"]
     (tmp_path / "b.json").write_text("{")
-    with pytest.raises(UserError, match="b.json: not JSON"):
+    with pytest.raises(UserError, match=r"b\.json: not JSON"):
         read_curves(tmp_path)
     (tmp_path / "b.json").write_text('{"name": "b"}')
-    with pytest.raises(UserError, match="b.json: not a learning curve"):
+    with pytest.raises(UserError, match=r"b\.json: not a learning curve"):
         read_curves(tmp_path)

@@ -20,6 +20,15 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.report.seeds import (
+    PAIRED_METRICS,
+    improves_every_step,
+    mean_curve,
+    seed_runs,
+    seed_table,
+    step_changes,
+    worst_step,
+)
 from pipeline.report.tables import LABELS
 
 TEST_METRICS = ("mpjpe", "stress", "l2_all", "l2_vis", "miou")
@@ -146,13 +155,13 @@ def summarise(specs: list[RunSpec], runs: dict[str, dict], ablation_fraction: fl
         ablations.append({"name": s.name, "label": s.label,
                           **{m: _final(t[m]) for m in TEST_METRICS}})
 
-    seed_runs = [s.name for s in specs
-                 if s.name in found and (s.group == "seed" or s.name == reference)]
-    spread: dict[str, Any] = {"runs": seed_runs}
+    seeds = seed_runs(specs, found, reference, self_training)
+    full_seeds = list(seeds["full"].values())
+    spread: dict[str, Any] = {"runs": full_seeds}
     for m in ("mpjpe", "l2_all"):
-        finals = [_final(found[n]["test"][m]) for n in seed_runs]
-        r0s = [_first(found[n]["test"][m]) for n in seed_runs]
-        steps = [b - a for n in seed_runs for a, b in itertools.pairwise(found[n]["test"][m])
+        finals = [_final(found[n]["test"][m]) for n in full_seeds]
+        r0s = [_first(found[n]["test"][m]) for n in full_seeds]
+        steps = [b - a for n in full_seeds for a, b in itertools.pairwise(found[n]["test"][m])
                  if a is not None and b is not None]
         gains = [b - a for a, b in zip(r0s, finals, strict=True)
                  if a is not None and b is not None]
@@ -160,8 +169,10 @@ def summarise(specs: list[RunSpec], runs: dict[str, dict], ablation_fraction: fl
                      "r0_std": _spread([v for v in r0s if v is not None]),
                      "gain_std": _spread(gains), "gains": gains, "steps": steps}
 
-    goals = _goals(found, reference, self_training, full_vals, spread)
+    paired = seed_table(seeds, found)
+    goals = _goals(found, seeds, paired, full_vals)
     return {"runs": found, "missing": missing, "table": table, "ablations": ablations,
+            "seeds": paired,
             "training": _training_rows(specs, found),
             "full_model": full_model, "reference": reference, "self_training": self_training,
             "ablation_fraction": ablation_fraction, "spread": spread, "goals": goals}
@@ -188,53 +199,56 @@ def _training_rows(specs: list[RunSpec], found: dict) -> list[dict[str, Any]]:
     return sorted(rows, key=lambda r: r["labeled_fraction"])
 
 
-def _goals(found: dict, reference: str, self_training: str, full_vals: dict,
-           spread: dict) -> list[dict[str, Any]]:
+def _goal(goal: str, measured: Any, shown: str, met: bool | None, **extra: Any
+          ) -> dict[str, Any]:
+    return {"goal": goal, "measured": measured, "shown": shown, "met": met, **extra}
+
+
+def _goals(found: dict, seeds: dict[str, dict[int, str]], paired: dict[str, Any],
+           full_vals: dict) -> list[dict[str, Any]]:
+    """#19's goals, on the full method's seed runs (means over seeds; one run: its values)."""
+    names = list(seeds["full"].values())
     goals: list[dict[str, Any]] = []
-    ref = found.get(reference)
     for m, label in (("mpjpe", "MPJPE"), ("l2_all", "2D L2 (all)")):
-        closed = None
-        if ref:
-            closed = gap_closed(_first(ref["test"][m]), _final(ref["test"][m]), full_vals[m])
-        goals.append({"goal": f"final recursion closes >= 50 % of the {label} gap "
-                              "(recursion 0 -> 100 % model)",
-                      "measured": closed, "met": None if closed is None else closed >= 0.5})
-    for m, label in (("mpjpe", "MPJPE"), ("l2_all", "2D L2 (all)")):
-        noise = spread[m]["final_std"]
-        worst = None
-        if ref:
-            v = [x for x in ref["test"][m] if x is not None]
-            worst = max((b - a for a, b in itertools.pairwise(v)), default=None)
-        met = None if worst is None or noise is None else worst <= 2 * noise
-        goals.append({"goal": f"no recursion worse than the one before on {label} by more than "
-                              "noise (2 x the seed std of the final recursion)",
-                      "measured": worst, "noise": None if noise is None else 2 * noise,
-                      "met": met})
-    st = found.get(self_training)
-    rel = None
-    if ref and st:
-        a, b = _final(ref["test"]["mpjpe"]), _final(st["test"]["mpjpe"])
-        rel = None if a is None or b is None else (b - a) / b
-    goals.append({"goal": "full method beats plain self-training by >= 10 % relative MPJPE",
-                  "measured": rel, "met": None if rel is None else rel >= 0.10})
-    if ref:
-        p, u = ref["pseudo"], ref["unlabeled"]
-        checks = {
-            "certain-pixel accuracy rises": _rises(p["certain_accuracy"][1:]),
-            "unlabeled mIoU rises": _rises(u["miou"]),
-            "2D target error falls": _rises([None if v is None else -v
-                                             for v in p["target_error_after_px"][1:]]),
-        }
-        goals.append({"goal": "pseudo-label quality on the unlabeled samples improves over "
-                              "recursions", "measured": checks,
-                      "met": all(v for v in checks.values() if v is not None)
-                      if any(v is not None for v in checks.values()) else None})
+        r0 = mean_curve(names, found, "test", m)[:1]
+        final = paired[m]["full"]["mean"]
+        closed = gap_closed(r0[0] if r0 else None, final, full_vals[m])
+        goals.append(_goal(f"final recursion closes >= 50 % of the {label} gap (recursion 0 "
+                           "-> 100 % model), mean over seeds", closed, _f(closed, pct=True),
+                           None if closed is None else closed >= 0.5))
+    for m, label, higher in (("mpjpe", "MPJPE", False), ("l2_all", "2D L2 (all)", False),
+                             ("miou", "mIoU (segmentation branch)", True)):
+        worst = worst_step(step_changes(names, found, "test", m), higher_is_better=higher)
+        shown = "–" if worst is None else (
+            f"worst mean step {worst['step']} {worst['mean']:+.3f}, seed std of that step "
+            f"{_f(worst['std'], digits=3)}")
+        goals.append(_goal(f"no recursion worse than the one before on {label} by more than "
+                           "the seed std of that step's change", worst, shown,
+                           None if worst is None else worst["met"]))
+    full, st = paired["mpjpe"]["full"]["mean"], paired["mpjpe"]["self_training"]["mean"]
+    rel = None if full is None or st is None else (st - full) / st
+    favour = paired["mpjpe"]["paired"]["all_favour_full"]
+    n_pairs = len(paired["mpjpe"]["paired"]["per_seed"])
+    shown = (f"{_f(rel, pct=True)}; better on every seed: "
+             f"{'–' if favour is None else 'yes' if favour else 'no'} ({n_pairs} paired)")
+    goals.append(_goal(">= 10 % better relative MPJPE than plain self-training (means over "
+                       "seeds), and better on every seed (paired)", rel, shown,
+                       None if rel is None else rel >= 0.10 and favour is not False))
+    checks = {
+        "certain-pixel accuracy": improves_every_step(
+            mean_curve(names, found, "pseudo", "certain_accuracy")[1:]),
+        "unlabeled mIoU": improves_every_step(mean_curve(names, found, "unlabeled", "miou")),
+        "2D target error": improves_every_step(
+            mean_curve(names, found, "pseudo", "target_error_after_px")[1:],
+            higher_is_better=False),
+    }
+    shown = "; ".join(f"{k}: {'yes' if v else 'no' if v is not None else '–'}"
+                      for k, v in checks.items())
+    known = [v for v in checks.values() if v is not None]
+    goals.append(_goal("pseudo-label quality on the unlabeled samples improves every "
+                       "recursion (means over seeds)", checks, shown,
+                       all(known) if known else None))
     return goals
-
-
-def _rises(values: list[float | None]) -> bool | None:
-    v = [x for x in values if x is not None]
-    return None if len(v) < 2 else v[-1] > v[0]
 
 
 # --------------------------------------------------------------------------------------------
@@ -294,20 +308,11 @@ def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
                      f"{', '.join(f'{x:+.2f}' for x in sp[m]['gains']) or '–'}; every "
                      f"recursion-to-recursion change "
                      f"{', '.join(f'{x:+.2f}' for x in sp[m]['steps']) or '–'}")
+    lines += _seed_lines(s["seeds"])
     lines += ["", "## Goals", "", "| goal | measured | met |", "|---|---|---|"]
     for g in s["goals"]:
-        meas = g["measured"]
-        if isinstance(meas, dict):
-            txt = "; ".join(f"{k}: {'yes' if v else 'no' if v is not None else '–'}"
-                            for k, v in meas.items())
-        elif "gap" in g["goal"]:
-            txt = _f(meas, pct=True)
-        elif "self-training" in g["goal"]:
-            txt = _f(meas, pct=True)
-        else:
-            txt = f"worst step {_f(meas)} vs 2 sigma = {_f(g.get('noise'))}"
         met = "–" if g["met"] is None else ("yes" if g["met"] else "**no**")
-        lines.append(f"| {g['goal']} | {txt} | {met} |")
+        lines.append(f"| {g['goal']} | {g['shown']} | {met} |")
     lines += ["", "## Pseudo-labels on the unlabeled training samples", ""]
     lines += _pseudo_tables(s)
     lines += ["", "## Figures", "",
@@ -319,6 +324,26 @@ def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
         lines += ["## Not run", "", "Planned but without results: "
                   + ", ".join(s["missing"]) + ".", ""]
     return "\n".join(lines).rstrip() + "\n"
+
+
+def _seed_lines(t: dict[str, Any]) -> list[str]:
+    """The seed table: final test values per seed of both methods, mean, std, paired."""
+    full, st = t["runs"]["full"], t["runs"]["self_training"]
+    seeds = sorted(set(full) | set(st))
+    lines = ["", "## Seeds: full method and plain self-training (final recursion, test)", "",
+             f"Full method: {', '.join(full.values()) or '–'}; plain self-training: "
+             f"{', '.join(st.values()) or '–'}. Paired difference = self-training - full "
+             "method on the same seed (positive: the full method is better).", "",
+             "| metric | method | " + " | ".join(f"seed {k}" for k in seeds)
+             + " | mean | std |", "|---|---|" + "---|" * (len(seeds) + 2)]
+    for m in PAIRED_METRICS:
+        for key, label in (("full", "full method"), ("self_training", "self-training"),
+                           ("paired", "paired difference")):
+            row = t[m][key]
+            cells = [_f(row["per_seed"].get(k)) for k in seeds]
+            lines.append(f"| {LABELS[m]} | {label} | " + " | ".join(cells)
+                         + f" | {_f(row['mean'])} | {_f(row['std'])} |")
+    return lines
 
 
 def _recursion_table(s: dict, split: str, metrics: tuple[str, ...]) -> list[str]:

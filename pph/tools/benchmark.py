@@ -22,12 +22,14 @@ import json
 import subprocess
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
+import yaml
 
 from pipeline.errors import UserError
 from pipeline.report.curves import curves_markdown, plot_learning_curves
+from pipeline.report.seeds import SELF_TRAINING_SEED
 from pipeline.report.study import (
     RunSpec,
     diagnostics_markdown,
@@ -54,10 +56,31 @@ STAGE_FILES = {"metrics": "metrics.json", "filter": "filter.json", "search": "se
 TIMINGS = Path("reports/benchmark/timings.json")
 CURVES = Path("reports/benchmark/curves")
 CONVERGED = 0.05  # the budget: doubling it changes the 100 % model's 2D L2 by less than this
-# The previous default of the recursions, run beside the default at 5, 10 and 50 % labels.
-FINETUNE = ("train.fresh_start_each_recursion=false", "train.recursion_epochs=5",
+# Recursion 0's budget below 100 % labels, in epochs (of the profile's steps_per_epoch): the
+# budget of lowest validation 2D L2 on that fraction's learning curve (`pph benchmark curve`,
+# reports/benchmark/curves/). The 100 % model and every recursion train for the profile's
+# train.epochs / recursion_epochs, the budget whose doubling changes the 100 % model's
+# validation 2D L2 by less than CONVERGED.
+R0_EPOCHS: dict[float, int] = {}
+
+
+def _profile_setting(key: str) -> Any:
+    return dict(profile_overrides(PROFILE))[key]
+
+
+def _finetune() -> tuple[str, ...]:
+    """The previous default of the recursions, run beside the default at 5, 10 and 50 %
+    labels: fine-tune the previous model for a quarter of the budget at lr 1e-4."""
+    epochs = _profile_setting("train.recursion_epochs") // 4
+    return ("train.fresh_start_each_recursion=false", f"train.recursion_epochs={epochs}",
             "train.recursion_lr=0.0001")
-FINETUNE_LABEL = "recursions fine-tune the previous model (5 epochs, lr 1e-4)"
+
+
+def _online() -> tuple[str, ...]:
+    """The paper's online search, from the middle of each recursion's training (a fresh start
+    searches around noise at first: reports/benchmark_notes.md)."""
+    return ("search.online=true",
+            f"search.online_start_epoch={_profile_setting('train.recursion_epochs') // 2}")
 
 
 def _seeded(seed: int) -> tuple[str, ...]:
@@ -67,35 +90,57 @@ def _seeded(seed: int) -> tuple[str, ...]:
 def plan() -> list[RunSpec]:
     """The benchmark's experiments, in the order ``run`` takes them (most needed first)."""
     f = ABLATION_FRACTION
+    finetune = _finetune()
+    finetune_label = (f"recursions fine-tune the previous model ({finetune[1].split('=')[1]} "
+                      "epochs, lr 1e-4)")
     return [
         RunSpec("bench-f10", "fraction", "full method", f),
         RunSpec("bench-f100", "fraction", "100 % labels", 1.0, targets=("evaluate_r0",)),
         RunSpec("bench-no-search", "ablation", "no search (plain self-training)", f,
                 overrides=("search.enabled=false",)),
+        RunSpec("bench-seed1", "seed", "full method, seed 1", f, seed=1, overrides=_seeded(1)),
+        RunSpec("bench-no-search-seed1", SELF_TRAINING_SEED, "plain self-training, seed 1", f,
+                seed=1, overrides=("search.enabled=false", *_seeded(1))),
+        RunSpec("bench-seed2", "seed", "full method, seed 2", f, seed=2, overrides=_seeded(2)),
+        RunSpec("bench-no-search-seed2", SELF_TRAINING_SEED, "plain self-training, seed 2", f,
+                seed=2, overrides=("search.enabled=false", *_seeded(2))),
+        RunSpec("bench-online", "ablation", "online search (paper), from mid-training", f,
+                overrides=_online()),
         RunSpec("bench-f05", "fraction", "full method", 0.05),
         RunSpec("bench-f50", "fraction", "full method", 0.5),
-        RunSpec("bench-seed1", "seed", "full method, seed 1", f, seed=1, overrides=_seeded(1)),
         RunSpec("bench-single-step", "ablation", "search as one step, sigma 0.01 (paper)", f,
                 overrides=("search.n_rounds=1", "search.sigma=0.01")),
+        RunSpec("bench-no-agreement", "ablation", "no plane agreement", f,
+                overrides=("filter.use_agreement=false",)),
         RunSpec("bench-no-mc", "ablation", "no MC-dropout certainty", f,
                 overrides=("filter.use_mc=false",)),
         RunSpec("bench-no-visibility", "ablation", "no visibility reasoning", f,
                 overrides=("filter.use_visibility=false",)),
-        RunSpec("bench-no-agreement", "ablation", "no plane agreement", f,
-                overrides=("filter.use_agreement=false",)),
         RunSpec("bench-no-coordconv", "ablation", "no CoordConv", f,
                 overrides=("model.coordconv=false",)),
-        RunSpec("bench-seed2", "seed", "full method, seed 2", f, seed=2, overrides=_seeded(2)),
-        RunSpec("bench-finetune", "training", FINETUNE_LABEL, f, overrides=FINETUNE),
-        RunSpec("bench-finetune-f05", "training", FINETUNE_LABEL, 0.05, overrides=FINETUNE),
-        RunSpec("bench-finetune-f50", "training", FINETUNE_LABEL, 0.5, overrides=FINETUNE),
+        RunSpec("bench-finetune", "training", finetune_label, f, overrides=finetune),
+        RunSpec("bench-finetune-f05", "training", finetune_label, 0.05, overrides=finetune),
+        RunSpec("bench-finetune-f50", "training", finetune_label, 0.5, overrides=finetune),
     ]
 
 
+def exp_settings(spec: RunSpec) -> list[str]:
+    """The ``key=value`` overrides of one experiment, each key once: the profile's keys, the
+    labeled fraction and recursion 0's budget for it (:data:`R0_EPOCHS`), its own keys (a later
+    one replaces an earlier one of the same key)."""
+    sets = {k: hydra_value(v) for k, v in profile_overrides(PROFILE)}
+    sets["data.labeled_fraction"] = repr(spec.labeled_fraction)
+    if spec.labeled_fraction in R0_EPOCHS:
+        sets["train.epochs"] = str(R0_EPOCHS[spec.labeled_fraction])
+    for override in spec.overrides:
+        key, value = override.split("=", 1)
+        sets[key] = value
+    return [f"{k}={v}" for k, v in sets.items()]
+
+
 def exp_command(spec: RunSpec) -> list[str]:
-    """``dvc exp run`` argv of one experiment (profile keys, fraction, its own keys)."""
-    sets = [f"{k}={hydra_value(v)}" for k, v in profile_overrides(PROFILE)]
-    sets += [f"data.labeled_fraction={spec.labeled_fraction!r}", *spec.overrides]
+    """``dvc exp run`` argv of one experiment (:func:`exp_settings`)."""
+    sets = exp_settings(spec)
     load_config("params.yaml", sets)  # a typo stops here, before DVC edits params.yaml
     argv = ["dvc", "exp", "run", "-n", spec.name]
     for s in sets:
@@ -276,6 +321,35 @@ def experiment_refs() -> dict[str, str]:
     return refs
 
 
+def _lookup(tree: Any, dotted: str) -> Any:
+    for key in dotted.split("."):
+        if not isinstance(tree, dict) or key not in tree:
+            return _MISSING
+        tree = tree[key]
+    return tree
+
+
+_MISSING = object()
+
+
+def settings_mismatch(ref: str, spec: RunSpec) -> list[str]:
+    """The overrides of :func:`exp_settings` that the ``params.yaml`` of the experiment at
+    ``ref`` does not hold (a run made before the plan changed, e.g. its budget), as
+    ``key=found (plan: expected)``; empty when the run is the plan's."""
+    proc = _git("show", f"{ref}:params.yaml", check=False)
+    if proc.returncode:
+        return ["params.yaml (not in the ref)"]
+    params = yaml.safe_load(proc.stdout)
+    out = []
+    for setting in exp_settings(spec):
+        key, text = setting.split("=", 1)
+        expected, found = yaml.safe_load(text), _lookup(params, key)
+        if found != expected:
+            shown = "missing" if found is _MISSING else repr(found)
+            out.append(f"{key}={shown} (plan: {expected!r})")
+    return out
+
+
 def recursions_of(spec: RunSpec) -> tuple[str, ...]:
     """The recursions an experiment reproduces: all, or those its ``targets`` name (a run of
     ``evaluate_r0`` only still carries the workspace's older ``reports/r1..`` files, which are
@@ -357,6 +431,11 @@ def report_command(
     """Collect the experiments' metrics into reports/benchmark.{md,json} and two PNGs."""
     specs = plan()
     refs = experiment_refs()
+    for spec in specs:
+        mismatch = settings_mismatch(refs[spec.name], spec) if spec.name in refs else []
+        if mismatch:
+            typer.echo(f"warning: {spec.name}: {refs.pop(spec.name)} was run with other "
+                       f"settings ({', '.join(mismatch)}); left out, rerun it", err=True)
     runs = {s.name: read_run(refs[s.name], recursions_of(s)) for s in specs if s.name in refs}
     runs = {k: v for k, v in runs.items() if v}
     if not runs:
