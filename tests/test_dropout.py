@@ -62,6 +62,48 @@ def test_channels_last_input_gets_its_masks_in_its_own_memory_order():
     assert torch.equal((last != 0).permute(0, 2, 3, 1).flatten(), (plain != 0).flatten())
 
 
+@pytest.mark.parametrize("channels_last", [False, True])
+@pytest.mark.parametrize("copies", [1, 5])
+def test_the_no_grad_kernel_gives_torch_s_bytes_and_layout(monkeypatch, channels_last, copies):
+    x = torch.randn(3, 6, 5, 7)
+    if channels_last:
+        x = x.contiguous(memory_format=torch.channels_last)
+    torch.manual_seed(4)
+    fused = dropout(x, 0.25, copies=copies)  # no gradient needed: the one-pass kernel
+    monkeypatch.setattr(dropout_module, "_without_grad", lambda t: False)
+    torch.manual_seed(4)
+    ops = dropout(x, 0.25, copies=copies)  # torch's compare, multiply and select
+    assert fused.stride() == ops.stride() and fused.shape == ops.shape
+    assert torch.equal(fused.view(torch.int32), ops.view(torch.int32))
+
+
+def test_the_kernel_s_result_does_not_depend_on_its_threads():
+    from pipeline.nets.dropout_kernel import MIN_PER_THREAD, masked_scale
+
+    rng = np.random.default_rng(0)
+    n, copies = MIN_PER_THREAD + 17, 3
+    x = rng.standard_normal(n).astype(np.float32)
+    bits = rng.integers(-(2**15), 2**15, copies * n).astype(np.int16)
+    outs = []
+    for threads in (1, 2, 3):
+        out = np.full(copies * n, np.nan, np.float32)
+        masked_scale(bits, x, out, 1000, np.float32(1.25), threads)
+        outs.append(out)
+    expected = np.where(bits < 1000, np.tile(x, copies) * np.float32(1.25), np.float32(0))
+    for out in outs:
+        assert np.array_equal(out.view(np.int32), expected.view(np.int32))
+
+
+def test_the_kernel_is_used_only_without_a_gradient():
+    x = torch.randn(2, 3, 4, 4, requires_grad=True)
+    assert dropout(x, 0.2).grad_fn is not None  # training: differentiable torch ops
+    with torch.no_grad():
+        assert dropout(x, 0.2, copies=3).grad_fn is None
+    assert dropout_module._without_grad(x.detach())
+    assert not dropout_module._without_grad(x)
+    assert not dropout_module._without_grad(x.detach().double())
+
+
 def test_bits_are_uniform_over_all_16_bit_patterns():
     torch.manual_seed(1)
     bits = random_bits((1 << 20,), torch.device("cpu")).numpy().astype(np.int64) + 32768

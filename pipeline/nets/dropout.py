@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -61,9 +62,29 @@ def dropout(x: Tensor, p: float, active: bool = True, copies: int = 1) -> Tensor
         x = x.contiguous()
     # the patterns in x's own memory order (channels-last stays so: no strided passes)
     bits = random_bits((copies, *x.shape), x.device, (x.numel(), *x.stride()))
+    if _without_grad(x):
+        return _fused(x, bits, keep, copies)
     kept = bits < keep - LEVELS // 2
     if copies == 1:
         return torch.where(kept[0], x, x.new_zeros(())).mul_(LEVELS / keep)
     # the copies share x: scale it once, before it is broadcast over them
     out = torch.where(kept, x * (LEVELS / keep), x.new_zeros(()))
     return out.view(copies * x.shape[0], *x.shape[1:])
+
+
+def _without_grad(x: Tensor) -> bool:
+    """Whether the one-pass kernel applies: float32 on the CPU and no gradient to record."""
+    grad = torch.is_grad_enabled() and x.requires_grad
+    return not grad and x.device.type == "cpu" and x.dtype == torch.float32
+
+
+def _fused(x: Tensor, bits: Tensor, keep: int, copies: int) -> Tensor:
+    """:func:`dropout`'s output from the one-pass kernel, laid out as torch's ops lay it out
+    (each copy in ``x``'s memory order)."""
+    from pipeline.nets.dropout_kernel import masked_scale
+
+    n = x.numel()
+    out = torch.empty_strided((copies, *x.shape), (n, *x.stride()), dtype=x.dtype)
+    flat = (t.as_strided((t.numel(),), (1,)).numpy() for t in (bits, x, out))
+    masked_scale(*flat, keep - LEVELS // 2, np.float32(LEVELS / keep), torch.get_num_threads())
+    return out[0] if copies == 1 else out.view(copies * x.shape[0], *x.shape[1:])
