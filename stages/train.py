@@ -88,11 +88,12 @@ def _train(
         if labels is None or targets is None:
             raise DataError(f"train -r {recursion}: --labels and --targets are required for r > 0")
         unlabeled = prepared.subset(~prepared.is_labeled)
-        pseudo = read_pseudo_for_training(labels, targets, unlabeled, hulls)
-        inputs += [labels, targets]
         args = online_args(cfg, recursion)
+        maps = ("pseudo_labels",) if args is None else ("pseudo_labels", "search_labels")
+        filtered = read_filtered(labels, unlabeled, maps=maps)  # read once
+        pseudo = read_pseudo_for_training(labels, targets, unlabeled, hulls, filtered)
+        inputs += [labels, targets]
         if args is not None:
-            filtered = read_filtered(labels, unlabeled, maps=("search_labels",))
             online = OnlineSetup(args, filtered.search_labels, filtered.direction)
     train_recursion(
         prepared,

@@ -444,11 +444,21 @@ def read_targets(directory: Path, data: PreparedData, hulls: HullSet) -> TargetR
 
 
 def read_pseudo_for_training(
-    labels_dir: Path, targets_dir: Path, unlabeled: PreparedData, hulls: HullSet
+    labels_dir: Path,
+    targets_dir: Path,
+    unlabeled: PreparedData,
+    hulls: HullSet,
+    filtered: FilteredRows | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Global pseudo-targets ``(N_U, K, 2)`` pixels (NaN outside each sample's category) and
-    pseudo-labels ``(N_U, H, W)`` of the ``unlabeled`` samples, in its order."""
-    labels = read_filtered(labels_dir, unlabeled, maps=("pseudo_labels",)).pseudo_labels
+    pseudo-labels ``(N_U, H, W)`` of the ``unlabeled`` samples, in its order. ``filtered``:
+    ``labels_dir``'s rows already read (:func:`read_filtered` with ``pseudo_labels``), so a
+    caller that needs other fields too reads the artifact once."""
+    if filtered is None:
+        filtered = read_filtered(labels_dir, unlabeled, maps=("pseudo_labels",))
+    labels = filtered.pseudo_labels
+    if labels is None:
+        raise ValueError("read_pseudo_for_training: filtered rows without pseudo_labels")
     targets = local_to_global(read_targets(targets_dir, unlabeled, hulls).targets, unlabeled,
                               hulls, 2)
     in_category = hulls.keypoint_category()[None, :] == unlabeled.category_index[:, None]
