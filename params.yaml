@@ -69,6 +69,8 @@ train:
   recursion_lr: 0.0001       # only when recursions fine-tune (fresh_start_each_recursion: false)
   weight_decay: 0.0001
   lr_decay_epochs: []
+  lr_schedule: constant      # constant (x 0.1 at each lr_decay_epochs) | cosine (per epoch,
+                             # from lr towards 0 over the run's epochs; profiles/benchmark.yaml)
   w_2d: 1.0
   w_seg: 1.0
   w_reproj: 1.0

@@ -118,6 +118,7 @@ class TrainSection:
     recursion_lr: float  # fine-tuning in recursions r > 0 (the paper leaves it open)
     weight_decay: float
     lr_decay_epochs: list[int]
+    lr_schedule: Literal["constant", "cosine"]  # pipeline.train.engine.lr_at
     w_2d: float  # w_2d .. w_canon: pipeline.train.losses.LossWeights
     w_seg: float
     w_reproj: float

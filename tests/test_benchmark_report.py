@@ -85,15 +85,22 @@ def test_gap_closed():
     assert gap_closed(12.0, 12.0, 12.0) is None
 
 
-def test_summary_goals_and_report():
+def _seed_summary(f10_mpjpe, seed1_mpjpe, nos1_mpjpe):
+    """The summary of runs at 10 %: two seeds of each method (seed 0 of self-training fixed),
+    the 100 % model; MPJPE per recursion as given."""
     runs = {
-        "f10": _run([16.0, 15.0, 14.0, 13.5], [12.0, 11.5, 11.0, 10.5]),
+        "f10": _run(f10_mpjpe, [12.0, 11.5, 11.0, 10.5]),
         "f100": {"r0": {"metrics": _metrics(12.0, 8.0)}},
         "nos": _run([16.0, 16.0, 16.2, 16.4], [12.0, 12.1, 12.2, 12.3]),
-        "seed1": _run([16.4, 15.2, 14.4, 13.9], [12.2, 11.6, 11.1, 10.8]),
-        "nos1": _run([16.4, 16.3, 16.5, 16.6], [12.2, 12.2, 12.3, 12.4]),
+        "seed1": _run(seed1_mpjpe, [12.2, 11.6, 11.1, 10.8]),
+        "nos1": _run(nos1_mpjpe, [12.2, 12.2, 12.3, 12.4]),
     }
-    s = summarise(SPECS, runs, 0.1, "nos", "f10")
+    return summarise(SPECS, runs, 0.1, "nos", "f10")
+
+
+def test_summary_goals_and_report():
+    s = _seed_summary([16.0, 15.0, 14.0, 13.5], [16.4, 15.2, 14.4, 13.9],
+                      [16.4, 16.3, 16.5, 16.6])
     assert s["missing"] == ["f05"]
     gap_mpjpe, gap_l2, step_mpjpe, step_l2, step_miou, rel, pseudo = s["goals"]
     assert step_l2["met"] is True
@@ -130,14 +137,8 @@ def test_summary_goals_and_report():
 
 
 def test_a_step_worse_than_its_seed_noise_and_a_seed_where_self_training_wins_fail():
-    runs = {
-        "f10": _run([16.0, 15.0, 15.5, 13.5], [12.0, 11.5, 11.0, 10.5]),
-        "f100": {"r0": {"metrics": _metrics(12.0, 8.0)}},
-        "nos": _run([16.0, 16.0, 16.2, 16.4], [12.0, 12.1, 12.2, 12.3]),
-        "seed1": _run([16.4, 15.2, 15.8, 13.9], [12.2, 11.6, 11.1, 10.8]),
-        "nos1": _run([16.4, 14.0, 13.8, 13.6], [12.2, 12.2, 12.3, 12.4]),
-    }
-    s = summarise(SPECS, runs, 0.1, "nos", "f10")
+    s = _seed_summary([16.0, 15.0, 15.5, 13.5], [16.4, 15.2, 15.8, 13.9],
+                      [16.4, 14.0, 13.8, 13.6])
     _, _, step_mpjpe, _, _, rel, _ = s["goals"]
     # r1 -> r2: +0.5 and +0.6 on the two seeds, std 0.07: worse by more than the noise
     assert step_mpjpe["met"] is False and step_mpjpe["measured"]["step"] == "r1->r2"

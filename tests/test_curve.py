@@ -103,11 +103,22 @@ def test_each_point_is_the_run_of_that_budget():
     assert points[1]["val"] != points[0]["val"]
 
 
-def test_budgets_must_be_whole_epochs_at_a_constant_learning_rate():
+def test_budgets_must_be_whole_epochs():
     with pytest.raises(UserError, match="multiples of the 2 steps"):
         _curve([3])
-    with pytest.raises(UserError, match="lr_decay_epochs"):
-        _curve([2], dataclasses.replace(ARGS, lr_decay_epochs=(1,)))
+
+
+def test_a_schedule_over_the_run_s_length_takes_a_run_per_budget():
+    cosine = dataclasses.replace(ARGS, lr_schedule="cosine")
+    points = _curve([2, 4], cosine)
+    # each budget's model is its own run: the 2-step model equals a 2-step run alone
+    alone = _curve([2], cosine)
+    assert points[0]["val"] == alone[0]["val"] and points[0]["lr"] == pytest.approx(1e-3)
+    # the last epoch of the 4-step (2-epoch) run has lr * (1 + cos(pi / 2)) / 2
+    assert points[1]["lr"] == pytest.approx(0.5e-3)
+    # at a constant rate one run serves both, and its first point differs from cosine's run
+    # only through the schedule's later epochs: the 1-epoch models are the same
+    assert _curve([2, 4])[0]["val"] == points[0]["val"]
 
 
 def test_a_model_without_segmentation_reports_no_miou():

@@ -80,8 +80,9 @@ def test_every_batch_mixes_both_kinds_and_is_seeded():
 def train_args(**changes) -> TrainArgs:
     """Small CPU settings (every field: TrainArgs has no defaults)."""
     base = dict(epochs=2, batch_size=4, unlabeled_fraction=0.5, lr=1e-3, weight_decay=0.0,
-                lr_decay_epochs=(), steps_per_epoch=0, weights=LossWeights(), w_unlabeled=1.0,
-                seed=0, device="cpu", amp=False, sync_batchnorm=False)
+                lr_decay_epochs=(), lr_schedule="constant", steps_per_epoch=0,
+                weights=LossWeights(), w_unlabeled=1.0, seed=0, device="cpu", amp=False,
+                sync_batchnorm=False)
     return TrainArgs(**(base | changes))
 
 

@@ -2,12 +2,13 @@
 
 :func:`learning_curve` trains recursion 0's model (fresh weights, labeled samples only) on the
 labeled training samples minus a validation split carved from them
-(:func:`pipeline.data.split.choose_validation`), and after each budget of a list evaluates it on
-that validation split and on the test split. It is one training run: with a constant learning
-rate, and batches and draws keyed by ``(seed, epoch)`` (:func:`pipeline.train.engine.train`), the
-model after epoch ``e`` is exactly the model of an ``e``-epoch run, so each point is what that
-budget gives. The test figures are reported beside the validation ones; a budget is chosen from
-the validation split only (:func:`best_budget`, :func:`converged_budget`).
+(:func:`pipeline.data.split.choose_validation`), and evaluates the model of each budget of a list
+on that validation split and on the test split. At a constant learning rate that is one run:
+batches and draws are keyed by ``(seed, epoch)`` (:func:`pipeline.train.engine.train`), so the
+model after epoch ``e`` is exactly the model of an ``e``-epoch run. A schedule that depends on
+the run's length (``cosine``) takes one run per budget. The test figures are reported beside
+the validation ones; a budget is chosen from the validation split only (:func:`best_budget`,
+:func:`converged_budget`).
 """
 
 from __future__ import annotations
@@ -60,6 +61,13 @@ def split_metrics(
     return _summary(evaluate(points_2d, points_3d, labels, data, hulls))
 
 
+def shared_run(train_args: TrainArgs) -> bool:
+    """Whether one run gives every budget: at a constant learning rate without decay epochs
+    the model after epoch ``e`` is the ``e``-epoch run; otherwise (``cosine``, decay epochs)
+    the schedule depends on the run's length, so each budget is a run of its own."""
+    return train_args.lr_schedule == "constant" and not train_args.lr_decay_epochs
+
+
 def learning_curve(
     train_data: PreparedData,
     test_data: PreparedData,
@@ -73,19 +81,14 @@ def learning_curve(
     progress: bool = True,
     on_point: Callable[[list[Point]], None] | None = None,
 ) -> list[Point]:
-    """Train on ``train_data``'s labeled samples for ``max(budgets)`` steps and evaluate after
-    each budget (in steps) on ``validation`` and ``test_data``.
+    """Train on ``train_data``'s labeled samples and evaluate the model of each budget (in
+    steps, whole epochs of ``train_args``) on ``validation`` and ``test_data``.
 
-    Each budget must be a whole number of epochs of ``train_args`` and its learning rate
-    constant (``lr_decay_epochs`` empty), so that every point equals a run of that budget.
-    ``on_point(points)`` runs after each evaluation (e.g. to write the curve so far). Returns
-    ``[{"steps", "epoch", "loss_total", "wall_s", "val": {...}, "test": {...}}, ...]``.
+    One run of ``max(budgets)`` steps evaluated after each budget when :func:`shared_run`
+    holds, else one run per budget (each from the same initial weights). ``on_point(points)``
+    runs after each evaluation (e.g. to write the curve so far). Returns ``[{"steps",
+    "epoch", "loss_total", "lr", "wall_s", "val": {...}, "test": {...}}, ...]`` by budget.
     """
-    if train_args.lr_decay_epochs:
-        raise UserError(
-            "learning curve: train.lr_decay_epochs must be empty (a point after epoch e equals "
-            "an e-epoch run only at a constant learning rate)"
-        )
     per_epoch = len(
         epoch_batches(
             train_data.is_labeled,
@@ -102,32 +105,35 @@ def learning_curve(
             f"learning curve: budgets {list(budgets)}: expected positive multiples of the "
             f"{per_epoch} steps of an epoch"
         )
-    marks = {b // per_epoch for b in budgets}
-    args = dataclasses.replace(train_args, epochs=max(marks))
+    epochs = sorted({b // per_epoch for b in budgets})
+    runs = [epochs] if shared_run(train_args) else [[e] for e in epochs]
     trainset = recursion_trainset(train_data, hulls, None, "learning curve")
-    torch.manual_seed(args.seed)  # the initial weights of train_recursion's fresh start
-    model = build_model(model_args).to(args.device)
-    optimizer = make_optimizer(model, args)
     points: list[Point] = []
     start = time.monotonic()
+    for marks in runs:
+        args = dataclasses.replace(train_args, epochs=max(marks))
+        torch.manual_seed(args.seed)  # the initial weights of train_recursion's fresh start
+        model = build_model(model_args).to(args.device)
+        optimizer = make_optimizer(model, args)
 
-    def on_epoch_end(epoch: int, log: dict[str, float]) -> None:
-        if epoch + 1 not in marks:
-            return
-        point = {
-            "steps": (epoch + 1) * per_epoch,
-            "epoch": epoch + 1,
-            "loss_total": float(log["loss_total"]),
-            "val": split_metrics(model, validation, hulls, eval_batch_size, args.device),
-            "test": split_metrics(model, test_data, hulls, eval_batch_size, args.device),
-        }
-        point["wall_s"] = round(time.monotonic() - start, 1)
-        points.append(point)
-        model.train()
-        if on_point is not None:
-            on_point(points)
+        def on_epoch_end(epoch: int, log: dict[str, float], model=model, marks=marks) -> None:
+            if epoch + 1 not in marks:
+                return
+            point = {
+                "steps": (epoch + 1) * per_epoch,
+                "epoch": epoch + 1,
+                "loss_total": float(log["loss_total"]),
+                "lr": float(log["lr"]),
+                "val": split_metrics(model, validation, hulls, eval_batch_size, train_args.device),
+                "test": split_metrics(model, test_data, hulls, eval_batch_size, train_args.device),
+            }
+            point["wall_s"] = round(time.monotonic() - start, 1)
+            points.append(point)
+            model.train()
+            if on_point is not None:
+                on_point(points)
 
-    train(model, trainset, args, optimizer, on_epoch_end=on_epoch_end, progress=progress)
+        train(model, trainset, args, optimizer, on_epoch_end=on_epoch_end, progress=progress)
     return points
 
 

@@ -33,6 +33,12 @@ def curve_table(record: dict[str, Any]) -> list[str]:
     return lines
 
 
+def schedule(record: dict[str, Any]) -> str:
+    """The curve's learning-rate schedule (records without one were made at a constant
+    rate, before the key existed)."""
+    return record["settings"].get("lr_schedule", "constant")
+
+
 def curves_markdown(records: list[dict[str, Any]]) -> str:
     """The report section: how the curves were made, a table per curve and its choices."""
     if not records:
@@ -43,12 +49,12 @@ def curves_markdown(records: list[dict[str, Any]]) -> str:
         "on the test split (`pph benchmark curve`; one run per curve, each point equal to a "
         "run of that budget). Budgets are chosen on the validation split only; the test "
         "columns are for reading. Figure: `benchmark/curves.png`."]
-    for record in sorted(records, key=lambda r: r["labeled_fraction"]):
+    for record in sorted(records, key=lambda r: (schedule(r), r["labeled_fraction"])):
         s = record["settings"]
         choice = record.get("choice", {})
         out += ["", f"**{record['name']}**: {record['labeled_fraction']:.0%} labels, "
                 f"{s['n_train_labeled']} samples trained on, {s['n_val']} validated, batch "
-                f"{s['batch_size']}, lr {s['lr']}"
+                f"{s['batch_size']}, lr {s['lr']} ({schedule(record)})"
                 + ("" if record.get("complete") else " (incomplete: the run was stopped)"), ""]
         out += curve_table(record)
         if choice:
@@ -70,7 +76,8 @@ def plot_learning_curves(records: list[dict[str, Any]]) -> bytes:
     from pipeline.report.study import _finish
 
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
-    for i, record in enumerate(sorted(records, key=lambda r: r["labeled_fraction"])):
+    for i, record in enumerate(sorted(records,
+                                      key=lambda r: (schedule(r), r["labeled_fraction"]))):
         colour = f"C{i}"
         steps = [p["steps"] for p in record["points"]]
         for ax, metric in zip(axes, ("l2_all", "mpjpe"), strict=True):
@@ -78,7 +85,7 @@ def plot_learning_curves(records: list[dict[str, Any]]) -> bytes:
                 values = [p[split].get(metric) for p in record["points"]]
                 ax.plot(steps, [float("nan") if v is None else v for v in values], style,
                         marker="o", color=colour,
-                        label=f"{record['labeled_fraction']:.0%} {split}")
+                        label=f"{record['labeled_fraction']:.0%} {schedule(record)} {split}")
     for ax, title in zip(axes, ("2D L2 (all), px", "MPJPE, px"), strict=True):
         ax.set_xscale("log", base=2)
         ax.set_xlabel("training steps")

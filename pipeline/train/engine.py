@@ -61,6 +61,7 @@ class TrainArgs:
     lr: float
     weight_decay: float
     lr_decay_epochs: tuple[int, ...]
+    lr_schedule: str  # "constant" (lr_decay_epochs apply) or "cosine" (to 0 over the epochs)
     steps_per_epoch: int  # 0: one pass over all samples used
     weights: LossWeights
     w_unlabeled: float
@@ -133,9 +134,19 @@ def scale_unlabeled(terms: dict[str, torch.Tensor], w_unlabeled: float) -> dict[
     return {k: v * w_unlabeled if k.endswith("_unlabeled") else v for k, v in terms.items()}
 
 
+LR_SCHEDULES = ("constant", "cosine")
+
+
 def lr_at(args: TrainArgs, epoch: int) -> float:
-    """The learning rate of ``epoch``: ``args.lr``, times 0.1 per decay epoch reached."""
-    return args.lr * 0.1 ** sum(epoch >= e for e in args.lr_decay_epochs)
+    """The learning rate of ``epoch`` (0-based): ``args.lr`` times 0.1 per decay epoch reached
+    (``constant``), or ``lr * (1 + cos(pi * epoch / epochs)) / 2``, from ``lr`` at the first
+    epoch down towards 0 at the last (``cosine``, times 0.1 per decay epoch as well)."""
+    if args.lr_schedule not in LR_SCHEDULES:
+        raise ValueError(f"lr_schedule {args.lr_schedule!r}: expected one of {LR_SCHEDULES}")
+    lr = args.lr * 0.1 ** sum(epoch >= e for e in args.lr_decay_epochs)
+    if args.lr_schedule == "cosine":
+        lr *= 0.5 * (1.0 + math.cos(math.pi * epoch / max(args.epochs, 1)))
+    return lr
 
 
 def make_optimizer(model: PPHNet, args: TrainArgs) -> PortableAdamW:

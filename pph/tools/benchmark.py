@@ -61,7 +61,7 @@ CONVERGED = 0.05  # the budget: doubling it changes the 100 % model's 2D L2 by l
 # reports/benchmark/curves/). The 100 % model and every recursion train for the profile's
 # train.epochs / recursion_epochs, the budget whose doubling changes the 100 % model's
 # validation 2D L2 by less than CONVERGED.
-R0_EPOCHS: dict[float, int] = {}
+R0_EPOCHS: dict[float, int] = {0.1: 20}
 
 
 def _profile_setting(key: str) -> Any:
@@ -168,8 +168,17 @@ def _git(*args: str, check: bool = True) -> subprocess.CompletedProcess:
 def plan_command() -> None:
     """Print the experiments and the `dvc exp run` line of each."""
     for spec in plan():
-        typer.echo(f"# {spec.name}: {spec.label}, {spec.labeled_fraction:.0%} labels")
+        typer.echo(f"# {spec.name}: {spec.label}, {spec.labeled_fraction:.0%} labels"
+                   + r0_budget_note(spec.labeled_fraction))
         typer.echo(" ".join(exp_command(spec)))
+
+
+def r0_budget_note(fraction: float) -> str:
+    """Where recursion 0's budget at ``fraction`` comes from, for the plan's listing."""
+    if fraction >= 1.0 or fraction in R0_EPOCHS:
+        return ""
+    return (f" (recursion 0 at the profile's budget: no learning curve at {fraction:.0%} yet, "
+            f"`pph benchmark curve f{round(100 * fraction):02d} --fraction {fraction}`)")
 
 
 @app.command("run")
@@ -271,6 +280,7 @@ def curve_command(
     test_data = load_prepared(data / "test.parquet", hulls)
     train_args = build_train_args(cfg, "r0")
     settings = {"batch_size": train_args.batch_size, "lr": train_args.lr,
+                "lr_schedule": train_args.lr_schedule,
                 "steps_per_epoch": train_args.steps_per_epoch, "seed": train_args.seed,
                 "n_train_labeled": int(train_data.is_labeled.sum()),
                 "n_val": len(validation), "n_test": len(test_data), "data": str(data)}
@@ -297,9 +307,9 @@ def curve_command(
 
 
 def read_curves(directory: Path) -> list[dict]:
-    """The learning-curve records of ``directory`` (``pph benchmark curve``), by name."""
+    """The learning-curve records under ``directory`` (``pph benchmark curve``), by path."""
     records = []
-    for path in sorted(directory.glob("*.json")):
+    for path in sorted(directory.rglob("*.json")):
         try:
             record = json.loads(path.read_text())
         except json.JSONDecodeError as exc:
