@@ -46,9 +46,10 @@ def curves_markdown(records: list[dict[str, Any]]) -> str:
     out = [
         "Labeled-only models (recursion 0), trained on the labeled training samples minus a "
         "validation split carved from them and evaluated after each budget on that split and "
-        "on the test split (`pph benchmark curve`; one run per curve, each point equal to a "
-        "run of that budget). Budgets are chosen on the validation split only; the test "
-        "columns are for reading. Figure: `benchmark/curves.png`."]
+        "on the test split (`pph benchmark curve`: one run per budget, or at a constant "
+        "learning rate one run evaluated after each, which gives the same models). Budgets "
+        "are chosen on the validation split only; the test columns are for reading. Figure: "
+        "`benchmark/curves.png`."]
     for record in sorted(records, key=lambda r: (schedule(r), r["labeled_fraction"])):
         s = record["settings"]
         choice = record.get("choice", {})
@@ -86,8 +87,11 @@ def plot_learning_curves(records: list[dict[str, Any]]) -> bytes:
                 ax.plot(steps, [float("nan") if v is None else v for v in values], style,
                         marker="o", color=colour,
                         label=f"{record['labeled_fraction']:.0%} {schedule(record)} {split}")
+    budgets = sorted({p["steps"] for record in records for p in record["points"]})
     for ax, title in zip(axes, ("2D L2 (all), px", "MPJPE, px"), strict=True):
         ax.set_xscale("log", base=2)
+        ax.set_xticks(budgets, [str(b) for b in budgets])
+        ax.minorticks_off()
         ax.set_xlabel("training steps")
         ax.set_title(title)
         ax.grid(alpha=0.3)
