@@ -19,7 +19,7 @@ SELF_TRAINING_SEED = "seed-self-training"
 PAIRED_METRICS = ("mpjpe", "l2_all")
 
 
-def _std(values: list[float]) -> float | None:
+def sample_std(values: list[float]) -> float | None:
     """Sample standard deviation; None with fewer than two values."""
     return float(np.std(values, ddof=1)) if len(values) >= 2 else None
 
@@ -28,7 +28,8 @@ def _mean(values: list[float]) -> float | None:
     return float(np.mean(values)) if values else None
 
 
-def _final(values: list[float | None]) -> float | None:
+def last_value(values: list[float | None]) -> float | None:
+    """The last value that is not None (a run's final recursion), or None."""
     kept = [v for v in values if v is not None]
     return kept[-1] if kept else None
 
@@ -55,14 +56,14 @@ def seed_table(runs: dict[str, dict[int, str]], found: dict) -> dict[str, Any]:
     for m in PAIRED_METRICS:
         row: dict[str, Any] = {}
         for method, by_seed in runs.items():
-            finals = {seed: _final(found[name]["test"][m]) for seed, name in by_seed.items()}
+            finals = {seed: last_value(found[name]["test"][m]) for seed, name in by_seed.items()}
             finals = {k: v for k, v in sorted(finals.items()) if v is not None}
             row[method] = {"per_seed": finals, "mean": _mean(list(finals.values())),
-                           "std": _std(list(finals.values()))}
+                           "std": sample_std(list(finals.values()))}
         full, st = row["full"]["per_seed"], row["self_training"]["per_seed"]
         paired = {seed: st[seed] - full[seed] for seed in sorted(full) if seed in st}
         diffs = list(paired.values())
-        row["paired"] = {"per_seed": paired, "mean": _mean(diffs), "std": _std(diffs),
+        row["paired"] = {"per_seed": paired, "mean": _mean(diffs), "std": sample_std(diffs),
                          "all_favour_full": all(d > 0 for d in diffs) if diffs else None}
         table[m] = row
     return table
@@ -80,7 +81,7 @@ def step_changes(names: list[str], found: dict, split: str, metric: str) -> list
     for k in range(max((len(c) for c in per_run), default=0)):
         changes = [c[k] for c in per_run if k < len(c) and c[k] is not None]
         steps.append({"step": f"r{k}->r{k + 1}", "changes": changes, "mean": _mean(changes),
-                      "std": _std(changes)})
+                      "std": sample_std(changes)})
     return steps
 
 

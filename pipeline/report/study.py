@@ -23,7 +23,9 @@ import numpy as np
 from pipeline.report.seeds import (
     PAIRED_METRICS,
     improves_every_step,
+    last_value,
     mean_curve,
+    sample_std,
     seed_runs,
     seed_table,
     step_changes,
@@ -93,11 +95,6 @@ def curves(run: dict[str, dict]) -> dict[str, Any]:
     return out
 
 
-def _final(values: list[float | None]) -> float | None:
-    vals = [v for v in values if v is not None]
-    return vals[-1] if vals else None
-
-
 def _first(values: list[float | None]) -> float | None:
     return values[0] if values else None
 
@@ -107,11 +104,6 @@ def gap_closed(r0: float | None, final: float | None, full: float | None) -> flo
     if r0 is None or final is None or full is None or math.isclose(r0, full):
         return None
     return (r0 - final) / (r0 - full)
-
-
-def _spread(values: list[float]) -> float | None:
-    """Sample standard deviation over seeds; None with fewer than two."""
-    return float(np.std(values, ddof=1)) if len(values) >= 2 else None
 
 
 def summarise(specs: list[RunSpec], runs: dict[str, dict], ablation_fraction: float,
@@ -141,7 +133,7 @@ def summarise(specs: list[RunSpec], runs: dict[str, dict], ablation_fraction: fl
         row = {"name": s.name, "labeled_fraction": s.labeled_fraction,
                "recursions": len(found[s.name]["recursions"]) - 1}
         for m in TEST_METRICS:
-            row[f"{m}_r0"], row[f"{m}_final"] = _first(t[m]), _final(t[m])
+            row[f"{m}_r0"], row[f"{m}_final"] = _first(t[m]), last_value(t[m])
         table.append(row)
     table.sort(key=lambda r: r["labeled_fraction"])
 
@@ -153,21 +145,21 @@ def summarise(specs: list[RunSpec], runs: dict[str, dict], ablation_fraction: fl
             continue
         t = found[s.name]["test"]
         ablations.append({"name": s.name, "label": s.label,
-                          **{m: _final(t[m]) for m in TEST_METRICS}})
+                          **{m: last_value(t[m]) for m in TEST_METRICS}})
 
     seeds = seed_runs(specs, found, reference, self_training)
     full_seeds = list(seeds["full"].values())
     spread: dict[str, Any] = {"runs": full_seeds}
     for m in ("mpjpe", "l2_all"):
-        finals = [_final(found[n]["test"][m]) for n in full_seeds]
+        finals = [last_value(found[n]["test"][m]) for n in full_seeds]
         r0s = [_first(found[n]["test"][m]) for n in full_seeds]
         steps = [b - a for n in full_seeds for a, b in itertools.pairwise(found[n]["test"][m])
                  if a is not None and b is not None]
         gains = [b - a for a, b in zip(r0s, finals, strict=True)
                  if a is not None and b is not None]
-        spread[m] = {"final_std": _spread([v for v in finals if v is not None]),
-                     "r0_std": _spread([v for v in r0s if v is not None]),
-                     "gain_std": _spread(gains), "gains": gains, "steps": steps}
+        spread[m] = {"final_std": sample_std([v for v in finals if v is not None]),
+                     "r0_std": sample_std([v for v in r0s if v is not None]),
+                     "gain_std": sample_std(gains), "gains": gains, "steps": steps}
 
     paired = seed_table(seeds, found)
     goals = _goals(found, seeds, paired, full_vals)
@@ -193,8 +185,8 @@ def _training_rows(specs: list[RunSpec], found: dict) -> list[dict[str, Any]]:
                "labeled_fraction": s.labeled_fraction}
         for m in ("mpjpe", "l2_all"):
             row[f"{m}_r0"] = _first(found[base]["test"][m])
-            row[f"{m}_default"] = _final(found[base]["test"][m])
-            row[f"{m}_variant"] = _final(found[s.name]["test"][m])
+            row[f"{m}_default"] = last_value(found[base]["test"][m])
+            row[f"{m}_variant"] = last_value(found[s.name]["test"][m])
         rows.append(row)
     return sorted(rows, key=lambda r: r["labeled_fraction"])
 
