@@ -39,6 +39,7 @@ from pipeline.report.study import (
     render_markdown,
     summarise,
 )
+from pipeline.report.throughput import throughput_markdown
 from pipeline.runtime.atomic import write_bytes, write_text
 from pph.config import load_config, profile_overrides
 from pph.options import user_errors
@@ -54,6 +55,7 @@ SELF_TRAINING = "bench-no-search"
 RECURSIONS = ("r0", "r1", "r2", "r3")
 STAGE_FILES = {"metrics": "metrics.json", "filter": "filter.json", "search": "search.json"}
 TIMINGS = Path("reports/benchmark/timings.json")
+BENCH_JSON = Path("reports/bench")  # make bench: train.json, recursion.json
 CURVES = Path("reports/benchmark/curves")
 CONVERGED = 0.05  # the budget: doubling it changes the 100 % model's 2D L2 by less than this
 # Recursion 0's budget below 100 % labels, in epochs (of the profile's steps_per_epoch): the
@@ -431,6 +433,11 @@ def _departures() -> list[tuple[str, str]]:
     return sections
 
 
+def _bench_json(name: str) -> dict | None:
+    path = BENCH_JSON / f"{name}.json"
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
 @app.command("report")
 @user_errors
 def report_command(
@@ -473,6 +480,8 @@ def report_command(
             "category then averaged, in pixels of the 64 px images. Runs found: "
             f"{', '.join(runs)}."),
         "sections": [("Learning curves", curves_markdown(curves)),
+                     ("Throughput", throughput_markdown(_bench_json("train"),
+                                                        _bench_json("recursion"))),
                      ("Time", (f"Measured wall time of `pph benchmark run` per experiment "
                                f"(2 CPU cores), {total / 60:.0f} min in all:\n" + timing_lines)
                       if timing_lines else "No timings recorded."),
