@@ -124,6 +124,7 @@ class TrainSection:
     w_reproj: float
     w_canon: float
     w_unlabeled: float
+    balance_unlabeled_seg: bool  # pipeline.train.losses.Criterion.loss_seg_balanced
     seed: int
     num_threads: int
     device: Literal["auto", "cpu", "cuda"]

@@ -81,8 +81,8 @@ def train_args(**changes) -> TrainArgs:
     """Small CPU settings (every field: TrainArgs has no defaults)."""
     base = dict(epochs=2, batch_size=4, unlabeled_fraction=0.5, lr=1e-3, weight_decay=0.0,
                 lr_decay_epochs=(), lr_schedule="constant", steps_per_epoch=0,
-                weights=LossWeights(), w_unlabeled=1.0, seed=0, device="cpu", amp=False,
-                sync_batchnorm=False)
+                weights=LossWeights(), w_unlabeled=1.0, balance_unlabeled_seg=False, seed=0,
+                device="cpu", amp=False, sync_batchnorm=False)
     return TrainArgs(**(base | changes))
 
 
@@ -98,6 +98,31 @@ def test_training_is_deterministic_for_a_seed():
         assert np.isfinite(logs[-1]["loss_total"])
     for k in states[0]:
         assert torch.equal(states[0][k], states[1][k]), k
+
+
+def test_balanced_unlabeled_seg_reaches_the_criterion(monkeypatch):
+    """train.balance_unlabeled_seg changes the training (the unlabeled samples carry
+    segmentation labels here) and only through losses.Criterion."""
+    import pipeline.train.engine as engine
+
+    made = []
+    real = engine.Criterion
+
+    def spy(**kwargs):
+        made.append(kwargs)
+        return real(**kwargs)
+
+    monkeypatch.setattr(engine, "Criterion", spy)
+    data = small_set()
+    states = []
+    for balance in (False, True):
+        torch.set_num_threads(1)
+        model = small_model()
+        args = train_args(epochs=1, balance_unlabeled_seg=balance)
+        train(model, data, args, make_optimizer(model, args), progress=False)
+        states.append(model.state_dict())
+    assert made == [{"balance_unlabeled_seg": False}, {"balance_unlabeled_seg": True}]
+    assert not all(torch.equal(states[0][k], states[1][k]) for k in states[0])
 
 
 def test_mc_predict_shapes_and_zero_dropout():

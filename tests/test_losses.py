@@ -121,6 +121,51 @@ def test_terms_match_naive_loops(scale):
         assert terms[name].item() == pytest.approx(value, rel=1e-10, abs=1e-12), name
 
 
+def naive_balanced_seg(outputs: PPHOutputs, targets: Targets) -> float:
+    """The unlabeled samples' cross-entropy: the mean of its background mean and plane mean."""
+    sums, counts = [0.0, 0.0], [0, 0]
+    for b in range(B):
+        if bool(targets.is_labeled[b]):
+            continue
+        for y in range(H):
+            for x in range(W):
+                label = int(targets.segmentation[b, y, x])
+                if label == 255:
+                    continue
+                logits = [float(outputs.segmentation_logits[b, c, y, x]) for c in range(S)]
+                group = 0 if label == 0 else 1
+                sums[group] += math.log(sum(math.exp(v) for v in logits)) - logits[label]
+                counts[group] += 1
+    means = [t / n for t, n in zip(sums, counts, strict=True) if n]
+    return sum(means) / len(means) if means else 0.0
+
+
+def test_balanced_unlabeled_seg_matches_naive_loop():
+    outputs, targets = make_case()
+    plain = Criterion()(outputs, targets)
+    terms = Criterion(balance_unlabeled_seg=True)(outputs, targets)
+    expected = naive_balanced_seg(outputs, targets)
+    assert terms["loss_seg_unlabeled"].item() == pytest.approx(expected, rel=1e-10)
+    assert terms["loss_seg_unlabeled"].item() != pytest.approx(plain["loss_seg_unlabeled"].item())
+    for name in set(terms) - {"loss_seg_unlabeled"}:  # the labeled term stays the plain mean
+        assert terms[name].item() == plain[name].item(), name
+
+
+@pytest.mark.parametrize("fill", [0, 2, 255])
+def test_balanced_unlabeled_seg_with_one_group_or_none(fill):
+    outputs, targets = make_case()
+    seg = targets.segmentation.clone()
+    seg[~targets.is_labeled] = fill  # only background, only one plane, or nothing certain
+    targets = targets._replace(segmentation=seg)
+    plain = Criterion()(outputs, targets)["loss_seg_unlabeled"]
+    term = Criterion(balance_unlabeled_seg=True)(outputs, targets)["loss_seg_unlabeled"]
+    assert term.item() == pytest.approx(plain.item(), rel=1e-12)  # one group: its own mean
+    assert term.item() == pytest.approx(naive_balanced_seg(outputs, targets), rel=1e-10)
+    assert term.grad_fn is not None
+    term.backward()
+    assert torch.isfinite(outputs.segmentation_logits.grad).all()
+
+
 def test_gradients_finite_with_nan_targets():
     outputs, targets = make_case()
     terms = Criterion()(outputs, targets)

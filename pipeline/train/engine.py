@@ -65,6 +65,7 @@ class TrainArgs:
     steps_per_epoch: int  # 0: one pass over all samples used
     weights: LossWeights
     w_unlabeled: float
+    balance_unlabeled_seg: bool  # losses.Criterion: background and planes weigh the same
     seed: int
     device: str
     amp: bool
@@ -205,7 +206,7 @@ def train(
     from pipeline.runtime import distributed
 
     device = torch.device(args.device)
-    criterion = Criterion()
+    criterion = Criterion(balance_unlabeled_seg=args.balance_unlabeled_seg)
     use_amp = args.amp and device.type == "cuda"
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
     rank, world = distributed.rank_and_world()

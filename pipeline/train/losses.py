@@ -17,7 +17,11 @@ so a term over an empty subset is exactly 0 and stays in the graph):
 * ``loss_seg_labeled`` / ``loss_seg_unlabeled``: pixel-wise cross-entropy averaged over the
   non-ignored pixels of labeled / unlabeled samples (for unlabeled samples only "certain" pixels
   carry a label; the rest are 255). Zero when the model has no segmentation branch or the targets
-  carry no segmentation.
+  carry no segmentation. With ``balance_unlabeled_seg`` the unlabeled term is instead the mean of
+  two means, over the certain background pixels and over the certain plane pixels (each half
+  of the term; a class group with no certain pixel leaves the other's mean alone): certain
+  pseudo-labels are mostly background, and their plain mean teaches the segmentation to shrink
+  the object (reports/benchmark_notes.md).
 * ``loss_reproj``: C3DPO's pseudo-Huber ``(sqrt(1 + d^2 / s^2 + 1e-4) - 1) * s`` of the 2D
   distance between the predicted 2D keypoints and the projection of the predicted 3D keypoints,
   averaged over the class-masked keypoints of all samples (C3DPO's ``kp_total_count``). The
@@ -128,12 +132,15 @@ class Criterion:
 
     Args:
         huber_scale: ``s`` of the pseudo-Huber in normalised units (default 0.01).
+        balance_unlabeled_seg: weigh background and planes equally in ``loss_seg_unlabeled``
+            (:meth:`loss_seg_balanced`).
     """
 
-    def __init__(self, huber_scale: float = 0.01):
+    def __init__(self, huber_scale: float = 0.01, balance_unlabeled_seg: bool = False):
         if huber_scale <= 0:
             raise ValueError(f"huber_scale must be > 0, got {huber_scale}")
         self.huber_scale = float(huber_scale)
+        self.balance_unlabeled_seg = bool(balance_unlabeled_seg)
 
     def __call__(self, outputs: PPHOutputs, targets: Targets) -> dict[str, Tensor]:
         """Args:
@@ -150,11 +157,13 @@ class Criterion:
         terms["loss_2d_unlabeled"] = self.loss_2d(outputs, targets, targets.target_mask & ~labeled)
         pixels = self.seg_pixel_losses(outputs, targets)
         for name, samples in (("labeled", targets.is_labeled), ("unlabeled", ~targets.is_labeled)):
-            terms[f"loss_seg_{name}"] = (
-                outputs.keypoints_2d.new_zeros(())
-                if pixels is None
-                else self.loss_seg(pixels, targets.segmentation, samples)
-            )
+            if pixels is None:
+                terms[f"loss_seg_{name}"] = outputs.keypoints_2d.new_zeros(())
+            elif name == "unlabeled" and self.balance_unlabeled_seg:
+                terms[f"loss_seg_{name}"] = self.loss_seg_balanced(
+                    pixels, targets.segmentation, samples)
+            else:
+                terms[f"loss_seg_{name}"] = self.loss_seg(pixels, targets.segmentation, samples)
         terms["loss_reproj"] = self.loss_reproj(outputs, targets)
         terms["loss_canon"] = self.loss_canon(outputs, targets)
         return terms
@@ -198,6 +207,19 @@ class Criterion:
         total = pixel_losses[samples].sum()  # (b, H, W) selected: small, no logits copied
         count = (labels[samples] != UNCERTAIN).sum().clamp_min(1)
         return total / count.to(total.dtype)
+
+    def loss_seg_balanced(self, pixel_losses: Tensor, labels: Tensor, samples: Tensor) -> Tensor:
+        """Cross-entropy of ``samples (B,)`` as the mean of its mean over the background
+        pixels (label 0) and its mean over the plane pixels (labels 1..P), ignored pixels
+        left out; a group without pixels drops out (then the other group's mean; 0 for none)."""
+        losses, chosen = pixel_losses[samples], labels[samples]
+        groups = (chosen == 0, (chosen != 0) & (chosen != UNCERTAIN))
+        means = [torch.where(g, losses, 0.0).sum() / g.sum().clamp_min(1).to(losses.dtype)
+                 for g in groups]
+        used = [m for m, g in zip(means, groups, strict=True) if bool(g.any())]
+        if not used:
+            return losses.sum() * 0.0  # stays in the graph, as loss_seg over no pixel
+        return sum(used) / len(used)
 
     def loss_reproj(self, outputs: PPHOutputs, targets: Targets) -> Tensor:
         """Pseudo-Huber between ``keypoints_2d`` and ``reprojected_2d`` over the class mask."""
