@@ -52,6 +52,20 @@ def naive_huber(d2: float, s: float) -> float:
     return (math.sqrt(1 + d2 / s**2 + 1e-4) - 1) * s
 
 
+def naive_pixel_ce(outputs: PPHOutputs, targets: Targets, labeled: bool):
+    """(label, cross-entropy) of every non-ignored pixel of the labeled / unlabeled samples."""
+    for b in range(B):
+        if bool(targets.is_labeled[b]) != labeled:
+            continue
+        for y in range(H):
+            for x in range(W):
+                label = int(targets.segmentation[b, y, x])
+                if label == 255:
+                    continue
+                logits = [float(outputs.segmentation_logits[b, c, y, x]) for c in range(S)]
+                yield label, math.log(sum(math.exp(v) for v in logits)) - logits[label]
+
+
 def naive_terms(outputs: PPHOutputs, targets: Targets, s: float) -> dict[str, float]:
     outputs = PPHOutputs(*(None if v is None else v.detach() for v in outputs))
     terms = {}
@@ -66,20 +80,8 @@ def naive_terms(outputs: PPHOutputs, targets: Targets, s: float) -> dict[str, fl
                         )
                     count += 1
         terms[f"loss_2d_{name}"] = total / max(count, 1)
-        total, count = 0.0, 0
-        for b in range(B):
-            if bool(targets.is_labeled[b]) != want:
-                continue
-            for y in range(H):
-                for x in range(W):
-                    label = int(targets.segmentation[b, y, x])
-                    if label == 255:
-                        continue
-                    logits = [float(outputs.segmentation_logits[b, c, y, x]) for c in range(S)]
-                    log_z = math.log(sum(math.exp(v) for v in logits))
-                    total += log_z - logits[label]
-                    count += 1
-        terms[f"loss_seg_{name}"] = total / max(count, 1)
+        pixels = [ce for label, ce in naive_pixel_ce(outputs, targets, want)]
+        terms[f"loss_seg_{name}"] = sum(pixels) / max(len(pixels), 1)
     total, count = 0.0, 0
     for b in range(B):
         for k in range(K):
@@ -124,18 +126,10 @@ def test_terms_match_naive_loops(scale):
 def naive_balanced_seg(outputs: PPHOutputs, targets: Targets) -> float:
     """The unlabeled samples' cross-entropy: the mean of its background mean and plane mean."""
     sums, counts = [0.0, 0.0], [0, 0]
-    for b in range(B):
-        if bool(targets.is_labeled[b]):
-            continue
-        for y in range(H):
-            for x in range(W):
-                label = int(targets.segmentation[b, y, x])
-                if label == 255:
-                    continue
-                logits = [float(outputs.segmentation_logits[b, c, y, x]) for c in range(S)]
-                group = 0 if label == 0 else 1
-                sums[group] += math.log(sum(math.exp(v) for v in logits)) - logits[label]
-                counts[group] += 1
+    for label, ce in naive_pixel_ce(outputs, targets, labeled=False):
+        group = 0 if label == 0 else 1
+        sums[group] += ce
+        counts[group] += 1
     means = [t / n for t, n in zip(sums, counts, strict=True) if n]
     return sum(means) / len(means) if means else 0.0
 
