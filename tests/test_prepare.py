@@ -76,6 +76,15 @@ def test_contents_are_consistent(prepared):
     np.testing.assert_allclose(train.keypoints_2d, train.keypoints_3d[..., :2], atol=1e-4)
 
 
+def test_replace_gives_a_copy_with_the_named_fields(prepared):
+    train = load_prepared(prepared / "train.parquet", load_hulls("synthetic"))
+    flipped = train.replace(is_labeled=~train.is_labeled)
+    assert len(flipped) == len(train) and (flipped.is_labeled == ~train.is_labeled).all()
+    assert flipped.images is train.images and train.is_labeled.sum() == 10  # original kept
+    with pytest.raises(ValueError, match="no field labels"):
+        train.replace(labels=None)
+
+
 def test_deterministic(prepared, tmp_path):
     res = prepare(tmp_path)
     assert res.returncode == 0, res.stderr

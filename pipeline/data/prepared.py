@@ -146,6 +146,14 @@ class PreparedData(NamedTuple):
     def __len__(self) -> int:
         return len(self.sample_ids)
 
+    def replace(self, **changes) -> PreparedData:
+        """A copy with the named fields replaced (NamedTuple's own ``_replace`` fails here: it
+        checks the result's ``len``, which is the sample count, not the field count)."""
+        unknown = set(changes) - set(self._fields)
+        if unknown:
+            raise ValueError(f"PreparedData has no field {', '.join(sorted(unknown))}")
+        return PreparedData(**{**self._asdict(), **changes})
+
     def subset(self, index: np.ndarray) -> PreparedData:
         index = np.asarray(index)
         pick = index.tolist() if index.dtype != bool else np.flatnonzero(index).tolist()

@@ -41,7 +41,7 @@ def curve_split(
     samples no longer labeled, and those validation samples."""
     labeled = relabel(data.categories, fraction, seed)
     held = choose_validation(data.categories, labeled, val_fraction, seed)
-    relabeled = PreparedData(**{**data._asdict(), "is_labeled": labeled & ~held})
+    relabeled = data.replace(is_labeled=labeled & ~held)
     return relabeled, data.subset(held)
 
 
