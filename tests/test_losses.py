@@ -54,6 +54,7 @@ def naive_huber(d2: float, s: float) -> float:
 
 def naive_pixel_ce(outputs: PPHOutputs, targets: Targets, labeled: bool):
     """(label, cross-entropy) of every non-ignored pixel of the labeled / unlabeled samples."""
+    seg = outputs.segmentation_logits.detach()
     for b in range(B):
         if bool(targets.is_labeled[b]) != labeled:
             continue
@@ -62,7 +63,7 @@ def naive_pixel_ce(outputs: PPHOutputs, targets: Targets, labeled: bool):
                 label = int(targets.segmentation[b, y, x])
                 if label == 255:
                     continue
-                logits = [float(outputs.segmentation_logits[b, c, y, x]) for c in range(S)]
+                logits = [float(seg[b, c, y, x]) for c in range(S)]
                 yield label, math.log(sum(math.exp(v) for v in logits)) - logits[label]
 
 
