@@ -213,13 +213,14 @@ class Criterion:
         pixels (label 0) and its mean over the plane pixels (labels 1..P), ignored pixels
         left out; a group without pixels drops out (then the other group's mean; 0 for none)."""
         losses, chosen = pixel_losses[samples], labels[samples]
-        groups = (chosen == 0, (chosen != 0) & (chosen != UNCERTAIN))
-        means = [torch.where(g, losses, 0.0).sum() / g.sum().clamp_min(1).to(losses.dtype)
-                 for g in groups]
-        used = [m for m, g in zip(means, groups, strict=True) if bool(g.any())]
-        if not used:
-            return losses.sum() * 0.0  # stays in the graph, as loss_seg over no pixel
-        return sum(used) / len(used)
+        background = chosen == 0
+        planes = ~background & (chosen != UNCERTAIN)
+        # ignored pixels carry a zero loss, so the plane sum is the total minus the background's
+        total, bg_total = losses.sum(), torch.where(background, losses, 0.0).sum()
+        counts = torch.stack((background.sum(), planes.sum())).to(losses.dtype)
+        means = torch.stack((bg_total, total - bg_total)) / counts.clamp_min(1)
+        present = (counts > 0).to(losses.dtype)  # no host sync: a tensor, not a Python branch
+        return (means * present).sum() / present.sum().clamp_min(1)
 
     def loss_reproj(self, outputs: PPHOutputs, targets: Targets) -> Tensor:
         """Pseudo-Huber between ``keypoints_2d`` and ``reprojected_2d`` over the class mask."""
