@@ -68,6 +68,7 @@ def throughput(tmp: Path, data: Path, batch: int, repeats: int) -> dict:
     }
     if reference:
         out["speedup"] = med["reference"] / med["today"]
+        out["goal_speedup"] = GOAL
         out["goal_met"] = out["speedup"] >= GOAL
     return out
 

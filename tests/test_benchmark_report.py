@@ -419,13 +419,15 @@ def test_throughput_section_quotes_both_benchmarks():
         "settings": {"params": "git abc:params.yaml", "batch_size": 32, "image_size": 64},
         "images_per_second": {"today": 160.0, "reference": 80.0},
         "median_seconds_per_step": {"today": 0.2, "reference": 0.4},
-        "reference": "0123abc", "speedup": 2.0, "goal_met": True, "torch_threads": 2,
+        "reference": "0123abc", "speedup": 2.0, "goal_speedup": 2.0, "goal_met": True,
+        "torch_threads": 2,
         "numerics": "avx2", "phase_seconds": {"forward": 0.05, "backward": 0.12},
         "top_ops_ms_per_step": {"aten::mm": 38.7}, "machine": "a CPU",
     }
     recursion = {"settings": {"params": {"today": "git abc:params.yaml"}, "recursion": "r1"},
                  "stage_seconds": {"infer": 20.0, "train": 90.0}, "total_seconds": 110.0,
-                 "goal_seconds": 120.0, "goal_seconds_met": True, "quick": False}
+                 "goal_seconds": 120.0, "goal_seconds_met": True, "quick": False,
+                 "machine": "a CPU", "torch_threads": 2}
     text = throughput_markdown(train, recursion)
     assert "160.0 images/s (200 ms per step) against 80.0 images/s (400 ms)" in text
     assert "2.00x (goal 2x: met)" in text and "forward 50.0, backward 120.0" in text
