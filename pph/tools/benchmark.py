@@ -203,7 +203,7 @@ def run_command(
                    "(experiments start from HEAD and run restores params.yaml after each)",
                    err=True)
         raise typer.Exit(2)
-    timings = json.loads(TIMINGS.read_text()) if TIMINGS.is_file() else {}
+    timings = _read_json(TIMINGS) or {}
     for i, (spec, argv) in enumerate(commands, 1):
         typer.echo(f"[{i}/{len(commands)}] {spec.name}: " + " ".join(argv), err=True)
         if dry_run:
@@ -436,8 +436,8 @@ def _departures() -> list[tuple[str, str]]:
     return sections
 
 
-def _bench_json(name: str) -> dict | None:
-    path = BENCH_JSON / f"{name}.json"
+def _read_json(path: Path) -> dict | None:
+    """The JSON object in ``path``, or None when the file does not exist."""
     return json.loads(path.read_text()) if path.is_file() else None
 
 
@@ -463,7 +463,7 @@ def report_command(
                    "first", err=True)
         raise typer.Exit(2)
     summary = summarise(specs, runs, ABLATION_FRACTION, SELF_TRAINING, REFERENCE)
-    timings = json.loads(TIMINGS.read_text()) if TIMINGS.is_file() else {}
+    timings = _read_json(TIMINGS) or {}
     summary["timings_s"] = {k: timings[k] for k in runs if k in timings}
     diag = search_diagnostics(refs[REFERENCE]) if REFERENCE in refs else {}
     summary["search_diagnostics"] = {REFERENCE: diag}
@@ -483,8 +483,8 @@ def report_command(
             "category then averaged, in pixels of the 64 px images. Runs found: "
             f"{', '.join(runs)}."),
         "sections": [("Learning curves", curves_markdown(curves)),
-                     ("Throughput", throughput_markdown(_bench_json("train"),
-                                                        _bench_json("recursion"))),
+                     ("Throughput", throughput_markdown(_read_json(BENCH_JSON / "train.json"),
+                                                        _read_json(BENCH_JSON / "recursion.json"))),
                      ("Time", (f"Measured wall time of `pph benchmark run` per experiment "
                                f"(2 CPU cores), {total / 60:.0f} min in all:\n" + timing_lines)
                       if timing_lines else "No timings recorded."),
