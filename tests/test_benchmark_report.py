@@ -268,6 +268,26 @@ def test_runs_are_read_from_experiment_refs(tmp_path, monkeypatch):
     assert "filter" not in run["r0"]
 
 
+def test_search_choices_come_from_the_previous_report_when_the_cache_lacks_the_targets(
+    monkeypatch, capsys
+):
+    """An experiment's outputs stay in the cache of the machine that ran it; a clone with its
+    refs re-renders the committed "Search choices" table from the report that had them, and
+    without one leaves out only the recursions it cannot read, with a warning."""
+    import dvc.api
+
+    from pph.tools.benchmark import search_diagnostics
+
+    def missing(path, rev=None, mode="r"):
+        raise FileNotFoundError(path)
+
+    monkeypatch.setattr(dvc.api, "open", missing)
+    known = {"r1": {"no_plane": 0.5}, "r3": {"no_plane": 0.25}}
+    assert search_diagnostics("refs/exps/x/bench-f10", known=known) == known
+    assert capsys.readouterr().err.count("not readable") == 1  # r2: neither cache nor report
+    assert search_diagnostics("refs/exps/x/bench-f10") == {}
+
+
 def test_partial_runs_read_only_their_recursions():
     """The 100 % run reproduces evaluate_r0 only; its ref's older reports/r1.. are ignored."""
     from pph.tools.benchmark import RECURSIONS, plan, recursions_of

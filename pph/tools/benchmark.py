@@ -392,9 +392,16 @@ def read_run(ref: str, recursions: tuple[str, ...] = RECURSIONS) -> dict[str, di
     return run
 
 
-def search_diagnostics(ref: str, hulls_name: str = "synthetic") -> dict[str, dict]:
+def search_diagnostics(
+    ref: str, hulls_name: str = "synthetic", known: dict[str, dict] | None = None
+) -> dict[str, dict]:
     """:func:`plane_choice_stats` of each recursion's ``targets`` artifact of an experiment,
-    read from the DVC cache at that experiment's revision."""
+    read from the DVC cache at that experiment's revision.
+
+    ``known``: the statistics a previous report computed for the same ``ref`` (its
+    ``benchmark.json``); a recursion whose artifact this cache lacks takes them from there (an
+    experiment's outputs stay in the cache of the machine that ran it: ``dvc push`` sends the
+    workspace's only), so a clone with the experiment refs renders the committed table."""
     import io
 
     import dvc.api
@@ -411,6 +418,9 @@ def search_diagnostics(ref: str, hulls_name: str = "synthetic") -> dict[str, dic
             with dvc.api.open(path, rev=ref, mode="rb") as fh:
                 table = pq.read_table(io.BytesIO(fh.read()))
         except Exception as exc:  # a missing artifact only drops this table
+            if known and r in known:
+                out[r] = known[r]
+                continue
             typer.echo(f"warning: {ref}:{path}: not readable ({type(exc).__name__})", err=True)
             continue
         out[r] = plane_choice_stats(table.column("category").to_pylist(),
@@ -465,9 +475,15 @@ def report_command(
     summary = summarise(specs, runs, ABLATION_FRACTION, SELF_TRAINING, REFERENCE)
     timings = _read_json(TIMINGS) or {}
     summary["timings_s"] = {k: timings[k] for k in runs if k in timings}
-    diag = search_diagnostics(refs[REFERENCE]) if REFERENCE in refs else {}
-    summary["search_diagnostics"] = {REFERENCE: diag}
     summary["refs"] = {k: refs[k] for k in runs}
+    summary["ref_commits"] = {k: _git("rev-parse", refs[k]).stdout.strip() for k in runs}
+    previous = _read_json(json_out) or {}
+    known = None  # the previous report's table, if made from the same experiment commit
+    if REFERENCE in runs and previous.get("ref_commits", {}).get(REFERENCE) == \
+            summary["ref_commits"][REFERENCE]:
+        known = previous.get("search_diagnostics", {}).get(REFERENCE)
+    diag = search_diagnostics(refs[REFERENCE], known=known) if REFERENCE in runs else {}
+    summary["search_diagnostics"] = {REFERENCE: diag}
     curves = read_curves(CURVES)
     summary["learning_curves"] = curves
     total = sum(summary["timings_s"].values())
