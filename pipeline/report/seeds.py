@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 SELF_TRAINING_SEED = "seed-self-training"
+LEVER_SEED = "lever-seed"  # an ablation repeated at another seed (RunSpec.repeats names it)
 PAIRED_METRICS = ("mpjpe", "l2_all")
 
 

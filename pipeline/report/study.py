@@ -48,6 +48,7 @@ class RunSpec:
     seed: int = 0
     overrides: tuple[str, ...] = ()  # ``-S key=value`` beyond the benchmark profile
     targets: tuple[str, ...] = ()  # stages to reproduce; empty: the whole DAG
+    repeats: str = ""  # group "lever-seed": the seed-0 ablation this run repeats at ``seed``
 
 
 def recursion_order(run: dict[str, dict]) -> list[str]:

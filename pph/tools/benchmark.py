@@ -29,7 +29,7 @@ import yaml
 
 from pipeline.errors import UserError
 from pipeline.report.curves import curves_markdown, plot_learning_curves
-from pipeline.report.seeds import SELF_TRAINING_SEED
+from pipeline.report.seeds import LEVER_SEED, SELF_TRAINING_SEED
 from pipeline.report.study import (
     RunSpec,
     diagnostics_markdown,
@@ -95,6 +95,8 @@ def plan() -> list[RunSpec]:
     finetune = _finetune()
     finetune_label = (f"recursions fine-tune the previous model ({finetune[1].split('=')[1]} "
                       "epochs, lr 1e-4)")
+    seg_balance = "pseudo-labeled background and planes weigh the same in the segmentation loss"
+    seg_balance_keys = ("train.balance_unlabeled_seg=true",)
     return [
         RunSpec("bench-f10", "fraction", "full method", f),
         RunSpec("bench-f100", "fraction", "100 % labels", 1.0, targets=("evaluate_r0",)),
@@ -108,11 +110,12 @@ def plan() -> list[RunSpec]:
                 seed=2, overrides=("search.enabled=false", *_seeded(2))),
         RunSpec("bench-online", "ablation", "online search (paper), from mid-training", f,
                 overrides=_online()),
-        RunSpec("bench-seg-balance", "ablation",
-                "pseudo-labeled background and planes weigh the same in the segmentation loss",
-                f, overrides=("train.balance_unlabeled_seg=true",)),
+        RunSpec("bench-seg-balance", "ablation", seg_balance, f, overrides=seg_balance_keys),
         RunSpec("bench-no-agreement", "ablation", "no plane agreement", f,
                 overrides=("filter.use_agreement=false",)),
+        *(RunSpec(f"bench-seg-balance-seed{k}", LEVER_SEED, f"{seg_balance}, seed {k}", f,
+                  seed=k, overrides=(*seg_balance_keys, *_seeded(k)),
+                  repeats="bench-seg-balance") for k in (1, 2)),
         RunSpec("bench-f05", "fraction", "full method", 0.05),
         RunSpec("bench-f50", "fraction", "full method", 0.5),
         RunSpec("bench-single-step", "ablation", "search as one step, sigma 0.01 (paper)", f,
