@@ -24,7 +24,7 @@ from pipeline.report.gallery import (
     recursion_gallery,
     samples_strip,
 )
-from pipeline.report.seeds import SELF_TRAINING_SEED
+from pipeline.report.seeds import LEVER_SEED, SELF_TRAINING_SEED
 from pipeline.report.study import (
     RunSpec,
     gap_closed,
@@ -144,6 +144,38 @@ def test_a_step_worse_than_its_seed_noise_and_a_seed_where_self_training_wins_fa
     assert step_mpjpe["met"] is False and step_mpjpe["measured"]["step"] == "r1->r2"
     assert s["seeds"]["mpjpe"]["paired"]["all_favour_full"] is False
     assert rel["met"] is False
+
+
+def test_a_lever_repeated_at_other_seeds_is_paired_with_the_full_method():
+    """An ablation with runs of group lever-seed: its finals beside the full method's, the
+    paired difference (full - lever), and the goals measured with the lever as the method."""
+    specs = [*SPECS, RunSpec("lev", "ablation", "a lever", 0.1),
+             RunSpec("lev1", LEVER_SEED, "a lever, seed 1", 0.1, seed=1, repeats="lev"),
+             RunSpec("other1", LEVER_SEED, "another lever, seed 1", 0.1, seed=1, repeats="x")]
+    runs = {
+        "f10": _run([16.0, 15.0, 14.0, 13.5], [12.0, 11.5, 11.0, 10.5]),
+        "f100": {"r0": {"metrics": _metrics(12.0, 8.0)}},
+        "nos": _run([16.0, 16.0, 16.2, 16.4], [12.0, 12.1, 12.2, 12.3]),
+        "seed1": _run([16.4, 15.2, 14.4, 13.9], [12.2, 11.6, 11.1, 10.8]),
+        "nos1": _run([16.4, 16.3, 16.5, 16.6], [12.2, 12.2, 12.3, 12.4]),
+        "lev": _run([16.0, 14.6, 13.8, 13.0], [12.0, 11.2, 10.6, 10.1]),
+        "lev1": _run([16.4, 14.9, 14.1, 13.6], [12.2, 11.4, 10.9, 10.6]),
+        "other1": _run([16.4, 16.4, 16.4, 16.4], [12.2, 12.2, 12.2, 12.2]),
+    }
+    s = summarise(specs, runs, 0.1, "nos", "f10")
+    assert list(s["levers"]) == ["lev"]  # "other1" repeats no ablation that ran
+    t = s["levers"]["lev"]["vs_full"]
+    assert t["runs"] == {"full": {0: "lev", 1: "lev1"}, "self_training": {0: "f10", 1: "seed1"}}
+    assert t["mpjpe"]["paired"]["per_seed"] == pytest.approx({0: 0.5, 1: 0.3})
+    assert t["mpjpe"]["paired"]["all_favour_full"] is True  # every seed favours the lever
+    gap = s["levers"]["lev"]["goals"][0]  # r0 16.2, lever final 13.3, 100 % model 12.0
+    assert gap["measured"] == pytest.approx((16.2 - 13.3) / (16.2 - 12.0))
+    rel = s["levers"]["lev"]["goals"][5]
+    assert rel["measured"] == pytest.approx((16.5 - 13.3) / 16.5)
+    md = render_markdown(s, {"title": "T"})
+    assert "## Across seeds: lev (a lever)" in md
+    assert "| MPJPE | paired difference | 0.50 | 0.30 | 0.40 | 0.14 |" in md
+    assert md.count("| goal | measured | met |") == 2
 
 
 def test_training_variants_sit_beside_the_default_of_their_fraction():

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.report.seeds import (
+    LEVER_SEED,
     PAIRED_METRICS,
     improves_every_step,
     last_value,
@@ -165,10 +166,34 @@ def summarise(specs: list[RunSpec], runs: dict[str, dict], ablation_fraction: fl
     paired = seed_table(seeds, found)
     goals = _goals(found, seeds, paired, full_vals)
     return {"runs": found, "missing": missing, "table": table, "ablations": ablations,
-            "seeds": paired,
+            "seeds": paired, "levers": _levers(specs, found, seeds, full_vals),
             "training": _training_rows(specs, found),
             "full_model": full_model, "reference": reference, "self_training": self_training,
             "ablation_fraction": ablation_fraction, "spread": spread, "goals": goals}
+
+
+def _levers(specs: list[RunSpec], found: dict, seeds: dict[str, dict[int, str]],
+            full_vals: dict) -> dict[str, Any]:
+    """Each ablation that has repeats at other seeds (group ``lever-seed``): its seed runs
+    against the full method's, paired per seed (``seed_table``'s "self_training" side is the
+    full method here: positive differences favour the lever), and the goals measured with the
+    lever as the method."""
+    out: dict[str, Any] = {}
+    for s in specs:
+        if s.group != "ablation" or s.name not in found:
+            continue
+        runs = {r.seed: r.name for r in specs
+                if r.group == LEVER_SEED and r.repeats == s.name and r.name in found}
+        if not runs:
+            continue
+        runs = dict(sorted({s.seed: s.name, **runs}.items()))
+        as_method = {"full": runs, "self_training": seeds["self_training"]}
+        out[s.name] = {
+            "label": s.label,
+            "vs_full": seed_table({"full": runs, "self_training": seeds["full"]}, found),
+            "goals": _goals(found, as_method, seed_table(as_method, found), full_vals),
+        }
+    return out
 
 
 def _training_rows(specs: list[RunSpec], found: dict) -> list[dict[str, Any]]:
@@ -302,10 +327,10 @@ def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
                      f"recursion-to-recursion change "
                      f"{', '.join(f'{x:+.2f}' for x in sp[m]['steps']) or '–'}")
     lines += _seed_lines(s["seeds"])
-    lines += ["", "## Goals", "", "| goal | measured | met |", "|---|---|---|"]
-    for g in s["goals"]:
-        met = "–" if g["met"] is None else ("yes" if g["met"] else "**no**")
-        lines.append(f"| {g['goal']} | {g['shown']} | {met} |")
+    lines += ["", "## Goals", ""]
+    lines += _goal_rows(s["goals"])
+    for name, lever in s.get("levers", {}).items():
+        lines += _lever_lines(name, lever)
     lines += ["", "## Pseudo-labels on the unlabeled training samples", ""]
     lines += _pseudo_tables(s)
     lines += ["", "## Figures", "",
@@ -317,6 +342,36 @@ def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
         lines += ["## Not run", "", "Planned but without results: "
                   + ", ".join(s["missing"]) + ".", ""]
     return "\n".join(lines).rstrip() + "\n"
+
+
+def _goal_rows(goals: list[dict[str, Any]]) -> list[str]:
+    lines = ["| goal | measured | met |", "|---|---|---|"]
+    for g in goals:
+        met = "–" if g["met"] is None else ("yes" if g["met"] else "**no**")
+        lines.append(f"| {g['goal']} | {g['shown']} | {met} |")
+    return lines
+
+
+def _lever_lines(name: str, lever: dict[str, Any]) -> list[str]:
+    """One lever across seeds: its finals beside the full method's, paired, and the goals."""
+    t = lever["vs_full"]
+    runs, full = t["runs"]["full"], t["runs"]["self_training"]
+    seeds = sorted(set(runs) | set(full))
+    lines = ["", f"## Across seeds: {name} ({lever['label']})", "",
+             f"Runs: {', '.join(runs.values())}; the full method: {', '.join(full.values())}. "
+             "Paired difference = full method - this run on the same seed (positive: the lever "
+             "is better).", "",
+             "| metric | method | " + " | ".join(f"seed {k}" for k in seeds)
+             + " | mean | std |", "|---|---|" + "---|" * (len(seeds) + 2)]
+    for m in PAIRED_METRICS:
+        for key, label in (("full", name), ("self_training", "full method"),
+                           ("paired", "paired difference")):
+            row = t[m][key]
+            cells = [_f(row["per_seed"].get(k)) for k in seeds]
+            lines.append(f"| {LABELS[m]} | {label} | " + " | ".join(cells)
+                         + f" | {_f(row['mean'])} | {_f(row['std'])} |")
+    lines += ["", f"Goals with {name} as the method (against plain self-training's seeds):", ""]
+    return lines + _goal_rows(lever["goals"])
 
 
 def _seed_lines(t: dict[str, Any]) -> list[str]:
