@@ -267,7 +267,8 @@ def test_plane_choice_stats_matches_counting():
     cats = ["car", "car", "chair"]
     plane = [np.array([0, 1, -1, 1]), np.array([1, 1, 2, -1]), np.array([0, 0, 3])]
     cand = [np.array([0, 3, -1, 0]), np.array([2, 0, 0, -1]), np.array([1, 0, 0])]
-    d = plane_choice_stats(cats, plane, cand, {"car": 3, "chair": 4})
+    d = plane_choice_stats(cats, plane, cand, {"chair": 4, "car": 3})
+    assert list(d["plane_share"]) == ["car", "chair"]  # name order, as benchmark.json's
     assert d["no_plane"] == pytest.approx(2 / 11)
     assert d["exploratory_win"] == pytest.approx(3 / 9)  # (3, 2, 1) among 9 with a plane
     assert d["plane_share"]["car"] == [0.125, 0.5, 0.125]

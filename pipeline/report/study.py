@@ -523,7 +523,9 @@ def plane_choice_stats(categories: list[str], chosen_plane: list[np.ndarray],
     Per keypoint: ``chosen_plane`` (local plane, -1 none) and ``chosen_candidate`` of its
     plane in the last round (0 reference, > 0 an exploratory candidate won). Returns the share
     of keypoints without a plane, the share whose plane was won by an exploratory candidate,
-    and per category the share of keypoints choosing each plane (sums to 1 - no-plane).
+    and per category the share of keypoints choosing each plane (sums to 1 - no-plane), the
+    categories in name order (as ``benchmark.json`` stores them, so a table rendered from the
+    JSON reads the same).
     """
     plane = np.concatenate([np.asarray(p) for p in chosen_plane]) if chosen_plane else np.empty(0)
     cand = (np.concatenate([np.asarray(c) for c in chosen_candidate]) if chosen_candidate
@@ -535,7 +537,7 @@ def plane_choice_stats(categories: list[str], chosen_plane: list[np.ndarray],
         "plane_share": {},
     }
     cats = np.asarray(categories)
-    for cat, n_planes in planes_per_category.items():
+    for cat, n_planes in sorted(planes_per_category.items()):
         rows = np.flatnonzero(cats == cat)
         if len(rows) == 0:
             continue
