@@ -113,6 +113,8 @@ def plan() -> list[RunSpec]:
         RunSpec("bench-seg-balance", "ablation", seg_balance, f, overrides=seg_balance_keys),
         RunSpec("bench-no-agreement", "ablation", "no plane agreement", f,
                 overrides=("filter.use_agreement=false",)),
+        RunSpec("bench-seg-balance-online", "ablation", f"{seg_balance}, with the online search",
+                f, overrides=(*seg_balance_keys, *_online())),
         *(RunSpec(f"bench-seg-balance-seed{k}", LEVER_SEED, f"{seg_balance}, seed {k}", f,
                   seed=k, overrides=(*seg_balance_keys, *_seeded(k)),
                   repeats="bench-seg-balance") for k in (1, 2)),
