@@ -352,24 +352,32 @@ def _goal_rows(goals: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
-def _lever_lines(name: str, lever: dict[str, Any]) -> list[str]:
-    """One lever across seeds: its finals beside the full method's, paired, and the goals."""
-    t = lever["vs_full"]
-    runs, full = t["runs"]["full"], t["runs"]["self_training"]
-    seeds = sorted(set(runs) | set(full))
-    lines = ["", f"## Across seeds: {name} ({lever['label']})", "",
-             f"Runs: {', '.join(runs.values())}; the full method: {', '.join(full.values())}. "
-             "Paired difference = full method - this run on the same seed (positive: the lever "
-             "is better).", "",
-             "| metric | method | " + " | ".join(f"seed {k}" for k in seeds)
+def _paired_table(t: dict[str, Any], method: str, other: str) -> list[str]:
+    """A :func:`seed_table` as markdown rows: per metric the "full" side (labelled
+    ``method``), the "self_training" side (``other``) and their paired difference, per seed
+    with mean and std."""
+    seeds = sorted(set(t["runs"]["full"]) | set(t["runs"]["self_training"]))
+    lines = ["| metric | method | " + " | ".join(f"seed {k}" for k in seeds)
              + " | mean | std |", "|---|---|" + "---|" * (len(seeds) + 2)]
     for m in PAIRED_METRICS:
-        for key, label in (("full", name), ("self_training", "full method"),
+        for key, label in (("full", method), ("self_training", other),
                            ("paired", "paired difference")):
             row = t[m][key]
             cells = [_f(row["per_seed"].get(k)) for k in seeds]
             lines.append(f"| {LABELS[m]} | {label} | " + " | ".join(cells)
                          + f" | {_f(row['mean'])} | {_f(row['std'])} |")
+    return lines
+
+
+def _lever_lines(name: str, lever: dict[str, Any]) -> list[str]:
+    """One lever across seeds: its finals beside the full method's, paired, and the goals."""
+    t = lever["vs_full"]
+    runs, full = t["runs"]["full"], t["runs"]["self_training"]
+    lines = ["", f"## Across seeds: {name} ({lever['label']})", "",
+             f"Runs: {', '.join(runs.values())}; the full method: {', '.join(full.values())}. "
+             "Paired difference = full method - this run on the same seed (positive: the lever "
+             "is better).", ""]
+    lines += _paired_table(t, name, "full method")
     lines += ["", f"Goals with {name} as the method (against plain self-training's seeds):", ""]
     return lines + _goal_rows(lever["goals"])
 
@@ -377,21 +385,11 @@ def _lever_lines(name: str, lever: dict[str, Any]) -> list[str]:
 def _seed_lines(t: dict[str, Any]) -> list[str]:
     """The seed table: final test values per seed of both methods, mean, std, paired."""
     full, st = t["runs"]["full"], t["runs"]["self_training"]
-    seeds = sorted(set(full) | set(st))
     lines = ["", "## Seeds: full method and plain self-training (final recursion, test)", "",
              f"Full method: {', '.join(full.values()) or '–'}; plain self-training: "
              f"{', '.join(st.values()) or '–'}. Paired difference = self-training - full "
-             "method on the same seed (positive: the full method is better).", "",
-             "| metric | method | " + " | ".join(f"seed {k}" for k in seeds)
-             + " | mean | std |", "|---|---|" + "---|" * (len(seeds) + 2)]
-    for m in PAIRED_METRICS:
-        for key, label in (("full", "full method"), ("self_training", "self-training"),
-                           ("paired", "paired difference")):
-            row = t[m][key]
-            cells = [_f(row["per_seed"].get(k)) for k in seeds]
-            lines.append(f"| {LABELS[m]} | {label} | " + " | ".join(cells)
-                         + f" | {_f(row['mean'])} | {_f(row['std'])} |")
-    return lines
+             "method on the same seed (positive: the full method is better).", ""]
+    return lines + _paired_table(t, "full method", "self-training")
 
 
 def _recursion_table(s: dict, split: str, metrics: tuple[str, ...]) -> list[str]:
