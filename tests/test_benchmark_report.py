@@ -424,18 +424,23 @@ def test_gallery_shows_each_step_of_the_tiny_run(tiny_pipeline):
 
 
 def test_a_run_made_with_other_settings_than_the_plan_is_found(tmp_path, monkeypatch):
-    """The report leaves out an experiment whose ref's params.yaml lacks one of the plan's
-    overrides (e.g. it ran before the budget changed), and says which."""
+    """The report leaves out an experiment whose ref's params.yaml differs from the plan's run
+    (HEAD's params.yaml with the plan's overrides): one of the overrides (it ran before the
+    budget changed), a default, a key it lacks (made before the key existed) or one HEAD lacks;
+    and says which."""
+    import copy
     import shutil
     import subprocess
 
     import yaml
 
+    from pph.tools import benchmark
     from pph.tools.benchmark import exp_settings, plan, settings_mismatch
 
     spec = next(s for s in plan() if s.name == "bench-no-search")
     with open("params.yaml") as fh:
         params = yaml.safe_load(fh)
+    head = copy.deepcopy(params)
     for setting in exp_settings(spec):
         key, value = setting.split("=", 1)
         *path, last = key.split(".")
@@ -447,21 +452,41 @@ def test_a_run_made_with_other_settings_than_the_plan_is_found(tmp_path, monkeyp
     def git(*args):
         subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
 
-    git("init", "-q")
-    git("config", "user.email", "t@t")
-    git("config", "user.name", "t")
-    for name, epochs in (("now", params["train"]["recursion_epochs"]), ("before", 3)):
-        params["train"]["recursion_epochs"] = epochs
-        (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    def commit(name, tree):
+        (tmp_path / "params.yaml").write_text(yaml.safe_dump(tree))
         git("add", "-A")
         git("commit", "-qm", name)
         git("update-ref", f"refs/exps/x/{name}", "HEAD")
+
+    git("init", "-q")
+    git("config", "user.email", "t@t")
+    git("config", "user.name", "t")
+    commit("now", params)
+    before = copy.deepcopy(params)
+    before["train"]["recursion_epochs"] = 3
+    commit("before", before)
+    older = copy.deepcopy(params)
+    del older["train"]["balance_unlabeled_seg"]
+    older["train"]["retired_key"] = 1
+    older["evaluate"]["batch_size"] = params["evaluate"]["batch_size"] + 1
+    commit("older", older)
+    commit("head", head)  # HEAD: the committed defaults, which the plan's runs start from
     shutil.copytree("profiles", tmp_path / "profiles")  # the plan reads them from the cwd
     monkeypatch.chdir(tmp_path)
     assert settings_mismatch("refs/exps/x/now", spec) == []
     planned = dict(s.split("=", 1) for s in exp_settings(spec))["train.recursion_epochs"]
     assert settings_mismatch("refs/exps/x/before", spec) == [
         f"train.recursion_epochs=3 (plan: {planned})"]
+    balance = params["train"]["balance_unlabeled_seg"]
+    batch = params["evaluate"]["batch_size"]
+    others = ["train.retired_key=1 (plan: no such key)",
+              f"evaluate.batch_size={batch + 1} (plan: {batch})"]
+    # a key the run lacks matches only the value that reproduces the code before the key
+    monkeypatch.setattr(benchmark, "ADDED_KEYS", {"train.balance_unlabeled_seg": not balance})
+    assert sorted(settings_mismatch("refs/exps/x/older", spec)) == sorted([
+        f"train.balance_unlabeled_seg=missing (plan: {balance!r})", *others])
+    monkeypatch.setattr(benchmark, "ADDED_KEYS", {"train.balance_unlabeled_seg": balance})
+    assert sorted(settings_mismatch("refs/exps/x/older", spec)) == sorted(others)
     assert settings_mismatch("refs/exps/x/missing", spec) == ["params.yaml (not in the ref)"]
 
 

@@ -341,32 +341,63 @@ def experiment_refs() -> dict[str, str]:
     return refs
 
 
-def _lookup(tree: Any, dotted: str) -> Any:
-    for key in dotted.split("."):
-        if not isinstance(tree, dict) or key not in tree:
-            return _MISSING
-        tree = tree[key]
-    return tree
-
-
+# Keys added to params.yaml after runs were made, each with the value that does what the code
+# did before the key existed: a run whose params.yaml lacks the key is the run with that value
+# (:func:`settings_mismatch`). Kept here, not in pph/config.py, which every stage depends on.
+ADDED_KEYS: dict[str, Any] = {
+    "train.balance_unlabeled_seg": False,
+}
 _MISSING = object()
 
 
-def settings_mismatch(ref: str, spec: RunSpec) -> list[str]:
-    """The overrides of :func:`exp_settings` that the ``params.yaml`` of the experiment at
-    ``ref`` does not hold (a run made before the plan changed, e.g. its budget), as
-    ``key=found (plan: expected)``; empty when the run is the plan's."""
-    proc = _git("show", f"{ref}:params.yaml", check=False)
-    if proc.returncode:
-        return ["params.yaml (not in the ref)"]
-    params = yaml.safe_load(proc.stdout)
-    out = []
+def _leaves(tree: Any, prefix: str = "") -> dict[str, Any]:
+    """``{"a.b.c": value}`` of a nested params mapping (lists are values)."""
+    if not isinstance(tree, dict):
+        return {prefix: tree}
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        out.update(_leaves(value, f"{prefix}{key}." if isinstance(value, dict) else
+                           f"{prefix}{key}"))
+    return out
+
+
+def _yaml_at(rev: str, path: str) -> dict | None:
+    proc = _git("show", f"{rev}:{path}", check=False)
+    return yaml.safe_load(proc.stdout) if proc.returncode == 0 else None
+
+
+def planned_params(spec: RunSpec, base: dict) -> dict[str, Any]:
+    """Every leaf of ``base`` (HEAD's ``params.yaml``) with :func:`exp_settings` applied: the
+    params the plan's run of ``spec`` has."""
+    params = _leaves(base)
     for setting in exp_settings(spec):
         key, text = setting.split("=", 1)
-        expected, found = yaml.safe_load(text), _lookup(params, key)
-        if found != expected:
-            shown = "missing" if found is _MISSING else repr(found)
-            out.append(f"{key}={shown} (plan: {expected!r})")
+        params[key] = yaml.safe_load(text)
+    return params
+
+
+def settings_mismatch(ref: str, spec: RunSpec) -> list[str]:
+    """The params in which the experiment at ``ref`` differs from the plan's run of ``spec``
+    (HEAD's ``params.yaml`` with :func:`exp_settings`), as ``key=found (plan: expected)``: a
+    run made before the plan or a default changed, or before a key existed (unless the plan
+    wants the value that :data:`ADDED_KEYS` says the code before it had); empty when
+    the run is the plan's."""
+    params = _yaml_at(ref, "params.yaml")
+    if params is None:
+        return ["params.yaml (not in the ref)"]
+    head = _yaml_at("HEAD", "params.yaml")
+    if head is None:
+        raise UserError("params.yaml: not in HEAD; the plan's runs start from HEAD")
+    expected, found = planned_params(spec, head), _leaves(params)
+    out = []
+    for key in [*expected, *(k for k in found if k not in expected)]:
+        want, got = expected.get(key, _MISSING), found.get(key, _MISSING)
+        if got is _MISSING and key in ADDED_KEYS and want == ADDED_KEYS[key]:
+            continue  # made before the key existed, with the code that the value reproduces
+        if want != got:
+            shown = "missing" if got is _MISSING else repr(got)
+            out.append(f"{key}={shown} (plan: "
+                       f"{'no such key' if want is _MISSING else repr(want)})")
     return out
 
 
