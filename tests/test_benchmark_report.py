@@ -131,6 +131,9 @@ def test_summary_goals_and_report():
     assert "| no search | 16.40 |" in md
     assert "| MPJPE | paired difference | 2.90 | 2.70 | 2.80 | 0.14 |" in md
     assert "## Departures" in md and "Planned but without results: f05." in md
+    stale = render_markdown({**s, "stale": {"f05": ["train.seed=1 (plan: 0)"]}}, {})
+    assert "Planned but without results" not in stale  # f05 ran, with other settings
+    assert "- f05: train.seed=1 (plan: 0)" in stale
     for png in (plot_test_curves(s, SPECS), plot_unlabeled_curves(s, SPECS)):
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     json.dumps(s)  # JSON-able

@@ -339,8 +339,16 @@ def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     for title, body in meta.get("sections", []):
         lines += [f"## {title}", "", body.strip(), ""]
     if s["missing"]:
-        lines += ["## Not run", "", "Planned but without results: "
-                  + ", ".join(s["missing"]) + ".", ""]
+        stale = s.get("stale", {})
+        absent = [m for m in s["missing"] if m not in stale]
+        lines += ["## Not run", ""]
+        if absent:
+            lines += ["Planned but without results: " + ", ".join(absent) + ".", ""]
+        if stale:
+            lines += ["Run, but with other params than the plan's (HEAD's `params.yaml` with "
+                      "the experiment's overrides), so left out until rerun:", ""]
+            lines += [f"- {name}: {'; '.join(found)}" for name, found in stale.items()]
+            lines.append("")
     return "\n".join(lines).rstrip() + "\n"
 
 

@@ -497,9 +497,11 @@ def report_command(
     """Collect the experiments' metrics into reports/benchmark.{md,json} and two PNGs."""
     specs = plan()
     refs = experiment_refs()
+    stale = {}
     for spec in specs:
         mismatch = settings_mismatch(refs[spec.name], spec) if spec.name in refs else []
         if mismatch:
+            stale[spec.name] = mismatch
             typer.echo(f"warning: {spec.name}: {refs.pop(spec.name)} was run with other "
                        f"settings ({', '.join(mismatch)}); left out, rerun it", err=True)
     runs = {s.name: read_run(refs[s.name], recursions_of(s)) for s in specs if s.name in refs}
@@ -510,6 +512,7 @@ def report_command(
         raise typer.Exit(2)
     summary = summarise(specs, runs, ABLATION_FRACTION, SELF_TRAINING, REFERENCE)
     timings = _read_json(TIMINGS) or {}
+    summary["stale"] = stale
     summary["timings_s"] = {k: timings[k] for k in runs if k in timings}
     summary["refs"] = {k: refs[k] for k in runs}
     summary["ref_commits"] = {k: _git("rev-parse", refs[k]).stdout.strip() for k in runs}
