@@ -76,9 +76,10 @@ train:
   w_reproj: 1.0
   w_canon: 1.0
   w_unlabeled: 1.0
-  balance_unlabeled_seg: false  # true: pseudo-labeled pixels of background and of planes weigh
-                                # half each in the segmentation loss (certain labels are mostly
-                                # background: reports/benchmark_notes.md)
+  balance_unlabeled_seg: true   # pseudo-labeled pixels of background and of planes weigh half
+                                # each in the segmentation loss; false: one mean over all, which
+                                # teaches the segmentation to shrink the object (certain labels
+                                # are mostly background: reports/benchmark_notes.md)
   seed: 0
   num_threads: 2
   device: cpu                # auto | cpu | cuda (torchrun: rank r uses cuda:LOCAL_RANK)

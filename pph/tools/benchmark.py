@@ -95,8 +95,8 @@ def plan() -> list[RunSpec]:
     finetune = _finetune()
     finetune_label = (f"recursions fine-tune the previous model ({finetune[1].split('=')[1]} "
                       "epochs, lr 1e-4)")
-    seg_balance = "pseudo-labeled background and planes weigh the same in the segmentation loss"
-    seg_balance_keys = ("train.balance_unlabeled_seg=true",)
+    unbalanced = "unbalanced segmentation loss on pseudo-labels (the previous default)"
+    unbalanced_keys = ("train.balance_unlabeled_seg=false",)
     return [
         RunSpec("bench-f10", "fraction", "full method", f),
         RunSpec("bench-f100", "fraction", "100 % labels", 1.0, targets=("evaluate_r0",)),
@@ -108,16 +108,14 @@ def plan() -> list[RunSpec]:
         RunSpec("bench-seed2", "seed", "full method, seed 2", f, seed=2, overrides=_seeded(2)),
         RunSpec("bench-no-search-seed2", SELF_TRAINING_SEED, "plain self-training, seed 2", f,
                 seed=2, overrides=("search.enabled=false", *_seeded(2))),
+        RunSpec("bench-no-seg-balance", "ablation", unbalanced, f, overrides=unbalanced_keys),
+        *(RunSpec(f"bench-no-seg-balance-seed{k}", LEVER_SEED, f"{unbalanced}, seed {k}", f,
+                  seed=k, overrides=(*unbalanced_keys, *_seeded(k)),
+                  repeats="bench-no-seg-balance") for k in (1, 2)),
         RunSpec("bench-online", "ablation", "online search (paper), from mid-training", f,
                 overrides=_online()),
-        RunSpec("bench-seg-balance", "ablation", seg_balance, f, overrides=seg_balance_keys),
         RunSpec("bench-no-agreement", "ablation", "no plane agreement", f,
                 overrides=("filter.use_agreement=false",)),
-        RunSpec("bench-seg-balance-online", "ablation", f"{seg_balance}, with the online search",
-                f, overrides=(*seg_balance_keys, *_online())),
-        *(RunSpec(f"bench-seg-balance-seed{k}", LEVER_SEED, f"{seg_balance}, seed {k}", f,
-                  seed=k, overrides=(*seg_balance_keys, *_seeded(k)),
-                  repeats="bench-seg-balance") for k in (1, 2)),
         RunSpec("bench-f05", "fraction", "full method", 0.05),
         RunSpec("bench-f50", "fraction", "full method", 0.5),
         RunSpec("bench-single-step", "ablation", "search as one step, sigma 0.01 (paper)", f,
