@@ -41,7 +41,8 @@ from pipeline.report.study import (
 )
 from pipeline.report.throughput import throughput_markdown
 from pipeline.runtime.atomic import write_bytes, write_text
-from pph.config import load_config, profile_overrides
+from pph.config import _flatten as flatten_params  # dotted leaves, lists as values
+from pph.config import load_config, parse_override, profile_overrides
 from pph.options import user_errors
 from pph.tools.profile import hydra_value
 
@@ -351,45 +352,38 @@ ADDED_KEYS: dict[str, Any] = {
 _MISSING = object()
 
 
-def _leaves(tree: Any, prefix: str = "") -> dict[str, Any]:
-    """``{"a.b.c": value}`` of a nested params mapping (lists are values)."""
-    if not isinstance(tree, dict):
-        return {prefix: tree}
-    out: dict[str, Any] = {}
-    for key, value in tree.items():
-        out.update(_leaves(value, f"{prefix}{key}." if isinstance(value, dict) else
-                           f"{prefix}{key}"))
-    return out
-
-
 def _yaml_at(rev: str, path: str) -> dict | None:
     proc = _git("show", f"{rev}:{path}", check=False)
     return yaml.safe_load(proc.stdout) if proc.returncode == 0 else None
 
 
+def head_params() -> dict:
+    """HEAD's ``params.yaml``, which every run of the plan starts from."""
+    head = _yaml_at("HEAD", "params.yaml")
+    if head is None:
+        raise UserError("params.yaml: not in HEAD; the plan's runs start from HEAD")
+    return head
+
+
 def planned_params(spec: RunSpec, base: dict) -> dict[str, Any]:
     """Every leaf of ``base`` (HEAD's ``params.yaml``) with :func:`exp_settings` applied: the
     params the plan's run of ``spec`` has."""
-    params = _leaves(base)
-    for setting in exp_settings(spec):
-        key, text = setting.split("=", 1)
-        params[key] = yaml.safe_load(text)
+    params = dict(flatten_params(base))
+    params.update(parse_override(setting) for setting in exp_settings(spec))
     return params
 
 
-def settings_mismatch(ref: str, spec: RunSpec) -> list[str]:
+def settings_mismatch(ref: str, spec: RunSpec, head: dict | None = None) -> list[str]:
     """The params in which the experiment at ``ref`` differs from the plan's run of ``spec``
     (HEAD's ``params.yaml`` with :func:`exp_settings`), as ``key=found (plan: expected)``: a
     run made before the plan or a default changed, or before a key existed (unless the plan
     wants the value that :data:`ADDED_KEYS` says the code before it had); empty when
-    the run is the plan's."""
+    the run is the plan's. ``head``: HEAD's params (:func:`head_params`), read when not given."""
     params = _yaml_at(ref, "params.yaml")
     if params is None:
         return ["params.yaml (not in the ref)"]
-    head = _yaml_at("HEAD", "params.yaml")
-    if head is None:
-        raise UserError("params.yaml: not in HEAD; the plan's runs start from HEAD")
-    expected, found = planned_params(spec, head), _leaves(params)
+    expected = planned_params(spec, head_params() if head is None else head)
+    found = dict(flatten_params(params))
     out = []
     for key in [*expected, *(k for k in found if k not in expected)]:
         want, got = expected.get(key, _MISSING), found.get(key, _MISSING)
@@ -498,9 +492,10 @@ def report_command(
     """Collect the experiments' metrics into reports/benchmark.{md,json} and two PNGs."""
     specs = plan()
     refs = experiment_refs()
+    head = head_params()
     stale = {}
     for spec in specs:
-        mismatch = settings_mismatch(refs[spec.name], spec) if spec.name in refs else []
+        mismatch = settings_mismatch(refs[spec.name], spec, head) if spec.name in refs else []
         if mismatch:
             stale[spec.name] = mismatch
             typer.echo(f"warning: {spec.name}: {refs.pop(spec.name)} was run with other "
