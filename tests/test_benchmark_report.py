@@ -27,6 +27,7 @@ from pipeline.report.gallery import (
 from pipeline.report.seeds import LEVER_SEED, SELF_TRAINING_SEED
 from pipeline.report.study import (
     RunSpec,
+    curves,
     gap_closed,
     plot_test_curves,
     plot_unlabeled_curves,
@@ -68,6 +69,11 @@ def _run(mpjpes, l2s, acc=(0.9, 0.92, 0.95)):
     return run
 
 
+def _digests(runs):
+    """What the report keeps of each run: its per-recursion means."""
+    return {name: curves(run) for name, run in runs.items()}
+
+
 SPECS = [
     RunSpec("f10", "fraction", "full", 0.1),
     RunSpec("f100", "fraction", "100 %", 1.0),
@@ -95,7 +101,7 @@ def _seed_summary(f10_mpjpe, seed1_mpjpe, nos1_mpjpe):
         "seed1": _run(seed1_mpjpe, [12.2, 11.6, 11.1, 10.8]),
         "nos1": _run(nos1_mpjpe, [12.2, 12.2, 12.3, 12.4]),
     }
-    return summarise(SPECS, runs, 0.1, "nos", "f10")
+    return summarise(SPECS, _digests(runs), 0.1, "nos", "f10")
 
 
 def test_summary_goals_and_report():
@@ -165,7 +171,7 @@ def test_a_lever_repeated_at_other_seeds_is_paired_with_the_full_method():
         "lev1": _run([16.4, 14.9, 14.1, 13.6], [12.2, 11.4, 10.9, 10.6]),
         "other1": _run([16.4, 16.4, 16.4, 16.4], [12.2, 12.2, 12.2, 12.2]),
     }
-    s = summarise(specs, runs, 0.1, "nos", "f10")
+    s = summarise(specs, _digests(runs), 0.1, "nos", "f10")
     assert list(s["levers"]) == ["lev"]  # "other1" repeats no ablation that ran
     t = s["levers"]["lev"]["vs_full"]
     assert t["runs"] == {"full": {0: "lev", 1: "lev1"}, "self_training": {0: "f10", 1: "seed1"}}
@@ -193,7 +199,7 @@ def test_training_variants_sit_beside_the_default_of_their_fraction():
         "ft05": _run([18.0, 17.8, 17.7, 17.6], [14.0, 13.9, 13.8, 13.7]),
         "ft50": _run([15.0, 13.0, 12.5, 12.3], [10.0, 9.0, 8.5, 8.1]),
     }
-    s = summarise(specs, runs, 0.1, "nos", "f10")
+    s = summarise(specs, _digests(runs), 0.1, "nos", "f10")
     rows = s["training"]
     assert [(r["name"], r["default"]) for r in rows] == [("ft05", "f05"), ("ft10", "f10")]
     r = rows[1]
@@ -211,7 +217,7 @@ def test_regression_is_flagged():
                         acc=(0.95, 0.93, 0.9)),
             "f100": {"r0": {"metrics": _metrics(12.0, 8.0)}},
             "seed1": _run([16.1, 15.1, 16.4, 16.1], [12.0, 11.1, 11.4, 11.3])}
-    s = summarise(SPECS, runs, 0.1, "nos", "f10")
+    s = summarise(SPECS, _digests(runs), 0.1, "nos", "f10")
     # r1 -> r2: +1.5 and +1.3, mean +1.4 against a seed std of 0.14
     step = s["goals"][2]["measured"]
     assert step["mean"] == pytest.approx(1.4) and step["std"] == pytest.approx(0.1414, abs=1e-4)
@@ -283,7 +289,7 @@ def test_runs_are_read_from_experiment_refs(tmp_path, monkeypatch):
     (newest per name) without touching the workspace."""
     import subprocess
 
-    from pph.tools.benchmark import experiment_refs, read_run
+    from pph.tools.bench_runs import experiment_refs, read_run
 
     def git(*args):
         subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
@@ -438,7 +444,12 @@ def test_a_run_made_with_other_settings_than_the_plan_is_found(tmp_path, monkeyp
     import yaml
 
     from pph.tools import benchmark
-    from pph.tools.benchmark import exp_settings, plan, settings_mismatch
+    from pph.tools.bench_runs import ref_params
+    from pph.tools.benchmark import exp_settings, plan
+    from pph.tools.benchmark import settings_mismatch as mismatch
+
+    def settings_mismatch(ref, spec):
+        return mismatch(ref_params(ref), spec)
 
     spec = next(s for s in plan() if s.name == "bench-no-search")
     with open("params.yaml") as fh:
@@ -490,7 +501,81 @@ def test_a_run_made_with_other_settings_than_the_plan_is_found(tmp_path, monkeyp
         f"train.balance_unlabeled_seg=missing (plan: {balance!r})", *others])
     monkeypatch.setattr(benchmark, "ADDED_KEYS", {"train.balance_unlabeled_seg": balance})
     assert sorted(settings_mismatch("refs/exps/x/older", spec)) == sorted(others)
-    assert settings_mismatch("refs/exps/x/missing", spec) == ["params.yaml (not in the ref)"]
+    assert settings_mismatch("refs/exps/x/missing", spec) == ["params.yaml (not in the run)"]
+
+
+def test_runs_come_from_their_ref_else_their_committed_record(tmp_path, monkeypatch):
+    """A clone has no refs/exps: the report reads each experiment's committed record
+    (reports/benchmark/runs/NAME.json); a ref run with the plan's params replaces it; a record
+    run with other params is left out as stale; a broken record is one clear error."""
+    import shutil
+    import subprocess
+
+    import yaml
+
+    from pipeline.errors import UserError
+    from pph.config import _flatten
+    from pph.tools.bench_runs import read_record, record_json, record_path
+    from pph.tools.benchmark import collect_runs, plan, planned_params
+
+    def git(*args):
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    with open("params.yaml") as fh:
+        head = yaml.safe_load(fh)
+    shutil.copytree("profiles", tmp_path / "profiles")
+    git("init", "-q")
+    git("config", "user.email", "t@t")
+    git("config", "user.name", "t")
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(head))
+    git("add", "-A")
+    git("commit", "-qm", "head")
+    monkeypatch.chdir(tmp_path)
+    specs = [s for s in plan() if s.name in ("bench-f10", "bench-no-search")]
+    runs_dir = tmp_path / "runs"
+    runs_dir.mkdir()
+    kept = {"name": "bench-no-search", "ref": "refs/exps/gone/bench-no-search",
+            "commit": "c0ffee", "source": "migrated",
+            "params": planned_params(specs[1], head),
+            "digest": curves(_run([16.0, 16.1], [12.0, 12.1]))}
+    record_path("bench-no-search", runs_dir).write_text(record_json(kept))
+    old = dict(kept, name="bench-f10", params={**planned_params(specs[0], head),
+                                                "search.n_rounds": 3})
+    record_path("bench-f10", runs_dir).write_text(record_json(old))
+
+    records, stale = collect_runs(specs, head, runs_dir)
+    assert list(records) == ["bench-no-search"] and records["bench-no-search"] == kept
+    assert stale == {"bench-f10": [f"search.n_rounds=3 (plan: {head['search']['n_rounds']})"]}
+
+    # a run of the plan's params on a ref replaces the stale record, with its metric files
+    params = yaml.safe_load(yaml.safe_dump(head))
+    for key, value in planned_params(specs[0], head).items():
+        *path, last = key.split(".")
+        node = params
+        for part in path:
+            node = node[part]
+        node[last] = value
+    assert dict(_flatten(params)) == planned_params(specs[0], head)
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    for r, m in (("r0", 16.0), ("r1", 14.5)):
+        (tmp_path / "reports" / r).mkdir(parents=True)
+        (tmp_path / "reports" / r / "metrics.json").write_text(json.dumps(_metrics(m, 12.0)))
+    git("add", "-A")
+    git("commit", "-qm", "exp")
+    git("update-ref", "refs/exps/ab/cd/bench-f10", "HEAD")
+    records, stale = collect_runs(specs, head, runs_dir)
+    assert stale == {} and records["bench-f10"]["source"] == "ref"
+    assert records["bench-f10"]["digest"]["test"]["mpjpe"] == [16.0, 14.5]
+    assert list(records["bench-f10"]["stage_files"]) == ["r0", "r1"]
+
+    # its record, once written, gives the same digest from the metric files it holds
+    record_path("bench-f10", runs_dir).write_text(record_json(records["bench-f10"]))
+    assert read_record("bench-f10", runs_dir) == records["bench-f10"]
+
+    record_path("bench-no-search", runs_dir).write_text('{"name": "bench-no-search"}')
+    with pytest.raises(UserError, match=r"bench-no-search.json: not the benchmark record of "
+                                        r"bench-no-search \(no ref, commit, params, digest\)"):
+        read_record("bench-no-search", runs_dir)
 
 
 def test_throughput_section_quotes_both_benchmarks():

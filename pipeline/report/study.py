@@ -5,9 +5,9 @@ at one fraction, the seed-to-seed spread, the goals, and the recursion figures.
 Input is one dictionary per experiment run, ``{recursion: {"metrics": ..., "filter": ...,
 "search": ...}}``, with the JSON the ``evaluate``, ``filter`` and ``search`` stages write
 (``reports/<rK>/{metrics,filter,search}.json``); :func:`summarise` turns a set of runs into one
-JSON-able summary, :func:`render_markdown` and :func:`plot_test_curves` /
-:func:`plot_unlabeled_curves` present it. Nothing here runs DVC or reads files: the
-``pph benchmark`` stage collects the runs from ``dvc exp show``.
+JSON-able summary of their :func:`curves`, :func:`render_markdown` and :func:`plot_test_curves` /
+:func:`plot_unlabeled_curves` present it. Nothing here runs DVC or reads files: ``pph
+benchmark report`` collects the runs (pph/tools/bench_runs.py).
 """
 
 from __future__ import annotations
@@ -114,12 +114,14 @@ def summarise(specs: list[RunSpec], runs: dict[str, dict], ablation_fraction: fl
 
     Args:
         specs: the planned experiments (missing runs are listed as such).
-        runs: experiment name -> ``{recursion: {"metrics"|"filter"|"search": dict}}``.
+        runs: experiment name -> :func:`curves` of its
+            ``{recursion: {"metrics"|"filter"|"search": dict}}`` (the per-recursion means, which
+            is all the summary reads: ``pph benchmark`` keeps them in its committed records).
         ablation_fraction: the labeled fraction of the ablations and seed runs.
         self_training: name of the no-search ablation (plain self-training).
         reference: name of the full-method run at ``ablation_fraction``, seed 0.
     """
-    found = {s.name: curves(runs[s.name]) for s in specs if s.name in runs}
+    found = {s.name: runs[s.name] for s in specs if s.name in runs}
     missing = [s.name for s in specs if s.name not in runs]
     full_model = next(
         (s.name for s in specs if s.group == "fraction" and s.labeled_fraction >= 1.0), None

@@ -12,8 +12,10 @@ diff bench-f10 bench-no-search``); ``run`` restores ``params.yaml`` after each s
 leak from one to the next. Stages whose inputs are unchanged come from DVC's run cache (the
 ablations at 10 % reuse bench-f10's recursion 0). ``dvc exp run --queue`` with the lines that
 ``plan`` prints works too (then ``dvc queue start``). ``report`` reads each experiment's
-metric files from its Git ref (``refs/exps/...``, the newest run of each name), so it needs no
-workspace state and runs in seconds.
+metric files from its Git ref (``refs/exps/...``, the newest run of each name) and keeps them
+in a committed record per experiment (``reports/benchmark/runs/NAME.json``,
+:mod:`pph.tools.bench_runs`), from which a clone without the refs renders the same report; it
+needs no workspace state and runs in seconds.
 """
 
 from __future__ import annotations
@@ -25,7 +27,6 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-import yaml
 
 from pipeline.errors import UserError
 from pipeline.report.curves import curves_markdown, plot_learning_curves
@@ -44,6 +45,17 @@ from pipeline.runtime.atomic import write_bytes, write_text
 from pph.config import _flatten as flatten_params  # dotted leaves, lists as values
 from pph.config import load_config, parse_override, profile_overrides
 from pph.options import user_errors
+from pph.tools.bench_runs import (
+    RECURSIONS,
+    RUNS,
+    experiment_refs,
+    git,
+    read_record,
+    record_from_ref,
+    record_json,
+    record_path,
+    yaml_at,
+)
 from pph.tools.profile import hydra_value
 
 app = typer.Typer(help="Semi-supervised benchmark: DVC experiments and their report.",
@@ -53,8 +65,6 @@ PROFILE = "benchmark"
 ABLATION_FRACTION = 0.1
 REFERENCE = "bench-f10"
 SELF_TRAINING = "bench-no-search"
-RECURSIONS = ("r0", "r1", "r2", "r3")
-STAGE_FILES = {"metrics": "metrics.json", "filter": "filter.json", "search": "search.json"}
 TIMINGS = Path("reports/benchmark/timings.json")
 BENCH_JSON = Path("reports/bench")  # make bench: train.json, recursion.json
 CURVES = Path("reports/benchmark/curves")
@@ -172,10 +182,6 @@ def _select(only: list[str] | None) -> list[RunSpec]:
     return [s for s in specs if s.name in only]
 
 
-def _git(*args: str, check: bool = True) -> subprocess.CompletedProcess:
-    return subprocess.run(["git", *args], capture_output=True, text=True, check=check)
-
-
 @app.command("plan")
 def plan_command() -> None:
     """Print the experiments and the `dvc exp run` line of each."""
@@ -205,7 +211,7 @@ def run_command(
     except UserError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
-    if _git("diff", "HEAD", "--stat", "--", "params.yaml").stdout.strip():
+    if git("diff", "HEAD", "--stat", "--", "params.yaml").stdout.strip():
         typer.echo("error: params.yaml: uncommitted changes; commit or restore it first "
                    "(experiments start from HEAD and run restores params.yaml after each)",
                    err=True)
@@ -220,7 +226,7 @@ def run_command(
             proc = subprocess.run(argv)
         finally:
             # from HEAD, not the index: DVC stages the experiment's params.yaml
-            _git("checkout", "HEAD", "--", "params.yaml", check=False)
+            git("checkout", "HEAD", "--", "params.yaml", check=False)
         if proc.returncode:
             typer.echo(f"error: experiment {spec.name} failed (exit {proc.returncode})", err=True)
             raise typer.Exit(proc.returncode)
@@ -333,16 +339,6 @@ def read_curves(directory: Path) -> list[dict]:
     return records
 
 
-def experiment_refs() -> dict[str, str]:
-    """Experiment name -> newest Git ref under ``refs/exps``."""
-    out = _git("for-each-ref", "--sort=-committerdate", "--format=%(refname)",
-               "refs/exps").stdout.split()
-    refs: dict[str, str] = {}
-    for ref in out:
-        refs.setdefault(ref.rsplit("/", 1)[-1], ref)
-    return refs
-
-
 # Keys added to params.yaml after runs were made, each with the value that does what the code
 # did before the key existed: a run whose params.yaml lacks the key is the run with that value
 # (:func:`settings_mismatch`). Kept here, not in pph/config.py, which every stage depends on.
@@ -352,14 +348,9 @@ ADDED_KEYS: dict[str, Any] = {
 _MISSING = object()
 
 
-def _yaml_at(rev: str, path: str) -> dict | None:
-    proc = _git("show", f"{rev}:{path}", check=False)
-    return yaml.safe_load(proc.stdout) if proc.returncode == 0 else None
-
-
 def head_params() -> dict:
     """HEAD's ``params.yaml``, which every run of the plan starts from."""
-    head = _yaml_at("HEAD", "params.yaml")
+    head = yaml_at("HEAD", "params.yaml")
     if head is None:
         raise UserError("params.yaml: not in HEAD; the plan's runs start from HEAD")
     return head
@@ -373,17 +364,17 @@ def planned_params(spec: RunSpec, base: dict) -> dict[str, Any]:
     return params
 
 
-def settings_mismatch(ref: str, spec: RunSpec, head: dict | None = None) -> list[str]:
-    """The params in which the experiment at ``ref`` differs from the plan's run of ``spec``
-    (HEAD's ``params.yaml`` with :func:`exp_settings`), as ``key=found (plan: expected)``: a
-    run made before the plan or a default changed, or before a key existed (unless the plan
-    wants the value that :data:`ADDED_KEYS` says the code before it had); empty when
-    the run is the plan's. ``head``: HEAD's params (:func:`head_params`), read when not given."""
-    params = _yaml_at(ref, "params.yaml")
-    if params is None:
-        return ["params.yaml (not in the ref)"]
+def settings_mismatch(found: dict[str, Any] | None, spec: RunSpec,
+                      head: dict | None = None) -> list[str]:
+    """The params in which a run (``found``: its ``params.yaml`` as dotted leaves, None when it
+    has none) differs from the plan's run of ``spec`` (HEAD's ``params.yaml`` with
+    :func:`exp_settings`), as ``key=found (plan: expected)``: a run made before the plan or a
+    default changed, or before a key existed (unless the plan wants the value that
+    :data:`ADDED_KEYS` says the code before it had); empty when the run is the plan's.
+    ``head``: HEAD's params (:func:`head_params`), read when not given."""
+    if found is None:
+        return ["params.yaml (not in the run)"]
     expected = planned_params(spec, head_params() if head is None else head)
-    found = dict(flatten_params(params))
     out = []
     for key in [*expected, *(k for k in found if k not in expected)]:
         want, got = expected.get(key, _MISSING), found.get(key, _MISSING)
@@ -396,6 +387,34 @@ def settings_mismatch(ref: str, spec: RunSpec, head: dict | None = None) -> list
     return out
 
 
+def collect_runs(specs: list[RunSpec], head: dict, directory: Path = RUNS
+                 ) -> tuple[dict[str, dict], dict[str, list[str]]]:
+    """Each planned experiment's record (:mod:`pph.tools.bench_runs`): from its newest ref
+    under ``refs/exps`` when there is one and it was run with the plan's params, else from its
+    committed record in ``directory`` when that one was; and, for the experiments that have
+    only other runs, what differs (``stale``: the newest run's :func:`settings_mismatch`)."""
+    refs = experiment_refs()
+    records, stale = {}, {}
+    for spec in specs:
+        candidates = []
+        if spec.name in refs:
+            candidates.append(record_from_ref(spec.name, refs[spec.name], recursions_of(spec)))
+        candidates.append(read_record(spec.name, directory))
+        candidates = [c for c in candidates if c is not None]
+        for record in candidates:
+            if not settings_mismatch(record["params"], spec, head):
+                records[spec.name] = record
+                break
+        else:
+            if candidates:
+                newest = candidates[0]
+                stale[spec.name] = settings_mismatch(newest["params"], spec, head)
+                typer.echo(f"warning: {spec.name}: {newest['ref']} was run with other "
+                           f"settings ({', '.join(stale[spec.name])}); left out, rerun it",
+                           err=True)
+    return records, stale
+
+
 def recursions_of(spec: RunSpec) -> tuple[str, ...]:
     """The recursions an experiment reproduces: all, or those its ``targets`` name (a run of
     ``evaluate_r0`` only still carries the workspace's older ``reports/r1..`` files, which are
@@ -404,23 +423,6 @@ def recursions_of(spec: RunSpec) -> tuple[str, ...]:
         return RECURSIONS
     return tuple(r for r in RECURSIONS
                  if any(t.endswith((f"_{r}", f"@{r}")) for t in spec.targets))
-
-
-def read_run(ref: str, recursions: tuple[str, ...] = RECURSIONS) -> dict[str, dict]:
-    """``{recursion: {"metrics"|"filter"|"search": dict}}`` of one experiment ref."""
-    run: dict[str, dict] = {}
-    for r in recursions:
-        parts = {}
-        for key, fname in STAGE_FILES.items():
-            proc = _git("show", f"{ref}:reports/{r}/{fname}", check=False)
-            if proc.returncode == 0:
-                try:
-                    parts[key] = json.loads(proc.stdout)
-                except json.JSONDecodeError as exc:
-                    raise UserError(f"{ref}:reports/{r}/{fname}: not JSON ({exc})") from None
-        if "metrics" in parts:
-            run[r] = parts
-    return run
 
 
 def search_diagnostics(
@@ -491,34 +493,30 @@ def report_command(
 ) -> None:
     """Collect the experiments' metrics into reports/benchmark.{md,json} and two PNGs."""
     specs = plan()
-    refs = experiment_refs()
-    head = head_params()
-    stale = {}
-    for spec in specs:
-        mismatch = settings_mismatch(refs[spec.name], spec, head) if spec.name in refs else []
-        if mismatch:
-            stale[spec.name] = mismatch
-            typer.echo(f"warning: {spec.name}: {refs.pop(spec.name)} was run with other "
-                       f"settings ({', '.join(mismatch)}); left out, rerun it", err=True)
-    runs = {s.name: read_run(refs[s.name], recursions_of(s)) for s in specs if s.name in refs}
-    runs = {k: v for k, v in runs.items() if v}
-    if not runs:
-        typer.echo("error: refs/exps: no benchmark experiment found; run `pph benchmark run` "
-                   "first", err=True)
+    records, stale = collect_runs(specs, head_params())
+    if not records:
+        typer.echo(f"error: refs/exps, {RUNS}: no benchmark experiment found; run "
+                   "`pph benchmark run` first", err=True)
         raise typer.Exit(2)
-    summary = summarise(specs, runs, ABLATION_FRACTION, SELF_TRAINING, REFERENCE)
+    summary = summarise(specs, {k: r["digest"] for k, r in records.items()},
+                        ABLATION_FRACTION, SELF_TRAINING, REFERENCE)
     timings = _read_json(TIMINGS) or {}
     summary["stale"] = stale
-    summary["timings_s"] = {k: timings[k] for k in runs if k in timings}
-    summary["refs"] = {k: refs[k] for k in runs}
-    summary["ref_commits"] = {k: _git("rev-parse", refs[k]).stdout.strip() for k in runs}
-    previous = _read_json(json_out) or {}
-    known = None  # the previous report's table, if made from the same experiment commit
-    if REFERENCE in runs and previous.get("ref_commits", {}).get(REFERENCE) == \
-            summary["ref_commits"][REFERENCE]:
-        known = previous.get("search_diagnostics", {}).get(REFERENCE)
-    diag = search_diagnostics(refs[REFERENCE], known=known) if REFERENCE in runs else {}
+    summary["timings_s"] = {k: timings[k] for k in records if k in timings}
+    summary["refs"] = {k: r["ref"] for k, r in records.items()}
+    summary["ref_commits"] = {k: r["commit"] for k, r in records.items()}
+    diag = {}
+    if REFERENCE in records:
+        record = records[REFERENCE]
+        committed = read_record(REFERENCE)  # its table, if made from the same experiment
+        known = (committed.get("search_diagnostics")
+                 if committed and committed["commit"] == record["commit"] else None)
+        diag = (search_diagnostics(record["ref"], known=known) if record["source"] == "ref"
+                else record.get("search_diagnostics", {}))
+        record["search_diagnostics"] = diag
     summary["search_diagnostics"] = {REFERENCE: diag}
+    for name, record in records.items():
+        write_text(record_path(name), record_json(record))
     curves = read_curves(CURVES)
     summary["learning_curves"] = curves
     total = sum(summary["timings_s"].values())
@@ -532,7 +530,7 @@ def report_command(
             "recursions unless noted; the 100 % model is recursion 0 only, without a "
             "segmentation branch, as in the paper). Metrics are on the test split, per "
             "category then averaged, in pixels of the 64 px images. Runs found: "
-            f"{', '.join(runs)}."),
+            f"{', '.join(records)}."),
         "sections": [("Learning curves", curves_markdown(curves)),
                      ("Throughput", throughput_markdown(_read_json(BENCH_JSON / "train.json"),
                                                         _read_json(BENCH_JSON / "recursion.json"))),
@@ -553,4 +551,4 @@ def report_command(
     write_text(json_out, json.dumps(summary, indent=2, sort_keys=True) + "\n")
     write_text(out, render_markdown(summary, meta))
     typer.echo(f"wrote {out}, {json_out}, {figures}/recursions.png, {figures}/unlabeled.png "
-               f"({len(runs)} of {len(specs)} experiments)")
+               f"({len(records)} of {len(specs)} experiments; records in {RUNS})")
