@@ -92,6 +92,8 @@ train:
 infer:
   n_dropout: 50              # N_D
   alpha: 0.05                # Welch t-test level: p >= alpha is uncertain
+  alpha_decay: 1.0           # recursion K's level is alpha * alpha_decay^(K-1): below 1 it
+                             # tightens as the model grows confident (1: the paper's fixed level)
   batch_size: 8              # images per batch; each carries N_D segmentation passes
   seed: 0                    # dropout masks
 

@@ -137,7 +137,8 @@ class TrainSection:
 @dataclass(frozen=True)
 class InferSection:
     n_dropout: int
-    alpha: float
+    alpha: float  # Welch level of the first recursion
+    alpha_decay: float  # recursion K uses alpha * alpha_decay ** (K - 1) (1: a fixed level)
     batch_size: int
     seed: int
 

@@ -19,14 +19,27 @@ import typer
 from pipeline.data.prepared import load_unlabeled
 from pipeline.errors import DataError
 from pipeline.nets import build_model
-from pipeline.pseudo.inference import mc_inference
+from pipeline.pseudo.inference import mc_inference, recursion_alpha
 from pipeline.pseudo.io import merge_shards, write_mc
 from pipeline.runtime import distributed
 from pipeline.train.checkpoint import load_checkpoint
 from pph import options as opt
 from pph.build import build_model_args, resolve_device, set_threads
-from pph.config import as_dict
+from pph.config import Config, ConfigError, as_dict
 from pph.data import build_hulls
+
+
+def infer_alpha(cfg: Config, recursion: str) -> float:
+    """``recursion``'s Welch level (:func:`pipeline.pseudo.inference.recursion_alpha`): its
+    place in the chain of ``cfg.recursions`` (r1 is the first)."""
+    names = cfg.recursion_names()
+    if recursion not in names[1:]:
+        raise ConfigError(f"params.yaml: recursions: no recursion {recursion!r} to pseudo-label "
+                          f"for (known: {', '.join(names[1:]) or 'none'})")
+    try:
+        return recursion_alpha(cfg.infer.alpha, cfg.infer.alpha_decay, names.index(recursion))
+    except ValueError as exc:
+        raise ConfigError(f"params.yaml: {exc}") from None
 
 
 @opt.stage_command(recursion="r1", shards=True)
@@ -40,10 +53,11 @@ def command(
     cfg, recursion = common.config(), common.recursion
     progress = common.progress
     set_threads(cfg)
+    alpha = infer_alpha(cfg, recursion)
     extra = {
         "recursion": recursion,
         "n_dropout": cfg.infer.n_dropout,
-        "alpha": cfg.infer.alpha,
+        "alpha": alpha,
         "image_size": cfg.data.image_size,
     }
 
@@ -71,7 +85,7 @@ def command(
             unlabeled,
             hulls,
             cfg.infer.n_dropout,
-            cfg.infer.alpha,
+            alpha,
             cfg.infer.batch_size,
             cfg.infer.seed,
             device,

@@ -1,6 +1,7 @@
 """mc_certainty against a per-pixel loop reference (scipy softmax + scipy Welch test)."""
 
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -130,3 +131,29 @@ def test_input_errors():
         mc_certainty(np.zeros((1, 2, 3, 2, 2), np.int64))
     with pytest.raises(ValueError, match="alpha"):
         mc_certainty(np.zeros((1, 2, 3, 2, 2), np.float32), alpha=0.0)
+
+
+def test_the_welch_level_tightens_by_recursion_depth():
+    """infer.alpha_decay: recursion K (its place in the prev chain, r1 first) tests at
+    alpha * decay^(K-1), against a loop that multiplies once per step of the chain; decay 1
+    keeps the level bit for bit; bad levels, factors and recursions are one-line errors."""
+    from pipeline.pseudo.inference import recursion_alpha
+    from pph.config import ConfigError, load_config
+    from stages.infer import infer_alpha
+
+    params = Path(__file__).resolve().parents[1] / "params.yaml"
+    cfg = load_config(params, ["infer.alpha=0.05", "infer.alpha_decay=0.2"])
+    level = 0.05
+    for name in cfg.recursion_names()[1:]:
+        assert infer_alpha(cfg, name) == pytest.approx(level, rel=1e-12)
+        level *= 0.2
+    fixed = load_config(params, ["infer.alpha=0.05", "infer.alpha_decay=1.0"])
+    assert [infer_alpha(fixed, n) for n in ("r1", "r2", "r3")] == [0.05, 0.05, 0.05]
+    with pytest.raises(ConfigError, match=r"infer.alpha_decay: expected a factor in \(0, 1\]"):
+        infer_alpha(load_config(params, ["infer.alpha_decay=1.5"]), "r1")
+    with pytest.raises(ConfigError, match=r"infer.alpha: expected a level in \(0, 1\)"):
+        infer_alpha(load_config(params, ["infer.alpha=0"]), "r1")
+    with pytest.raises(ConfigError, match=r"no recursion 'r0' to pseudo-label"):
+        infer_alpha(cfg, "r0")
+    with pytest.raises(ValueError, match="recursion depth"):
+        recursion_alpha(0.05, 0.5, 0)

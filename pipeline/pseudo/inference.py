@@ -22,6 +22,19 @@ from pipeline.train.engine import mc_predict
 from pipeline.train.trainset import class_masks
 
 
+def recursion_alpha(alpha: float, decay: float, depth: int) -> float:
+    """The Welch level of the ``depth``-th recursion (1 for the first): ``alpha * decay **
+    (depth - 1)``, so a ``decay`` below 1 asks for more evidence as the models grow confident
+    (1 keeps the paper's fixed level). Raises ``ValueError`` naming the bad argument."""
+    if not 0.0 < alpha < 1.0:
+        raise ValueError(f"infer.alpha: expected a level in (0, 1), got {alpha!r}")
+    if not 0.0 < decay <= 1.0:
+        raise ValueError(f"infer.alpha_decay: expected a factor in (0, 1], got {decay!r}")
+    if depth < 1:
+        raise ValueError(f"recursion depth: expected 1 or more, got {depth!r}")
+    return alpha * decay ** (depth - 1)
+
+
 def mc_inference(
     model: PPHNet,
     data: PreparedData,

@@ -130,6 +130,9 @@ def plan() -> list[RunSpec]:
         *(RunSpec(f"bench-no-agreement-seed{k}", LEVER_SEED, f"no plane agreement, seed {k}",
                   f, seed=k, overrides=("filter.use_agreement=false", *_seeded(k)),
                   repeats="bench-no-agreement") for k in (1, 2)),
+        RunSpec("bench-alpha-decay", "ablation",
+                "Welch level x 0.2 per recursion (0.05, 0.01, 0.002)", f,
+                overrides=("infer.alpha_decay=0.2",)),
         RunSpec("bench-f05", "fraction", "full method", 0.05),
         RunSpec("bench-f50", "fraction", "full method", 0.5),
         RunSpec("bench-single-step", "ablation", "search as one step, sigma 0.01 (paper)", f,
@@ -344,6 +347,7 @@ def read_curves(directory: Path) -> list[dict]:
 # (:func:`settings_mismatch`). Kept here, not in pph/config.py, which every stage depends on.
 ADDED_KEYS: dict[str, Any] = {
     "train.balance_unlabeled_seg": False,
+    "infer.alpha_decay": 1.0,
 }
 _MISSING = object()
 
