@@ -74,7 +74,7 @@ CONVERGED = 0.05  # the budget: doubling it changes the 100 % model's 2D L2 by l
 # reports/benchmark/curves/). The 100 % model and every recursion train for the profile's
 # train.epochs / recursion_epochs, the budget whose doubling changes the 100 % model's
 # validation 2D L2 by less than CONVERGED.
-R0_EPOCHS: dict[float, int] = {0.1: 20}
+R0_EPOCHS: dict[float, int] = {0.05: 40, 0.1: 20, 0.5: 80}
 
 
 def _profile_setting(key: str) -> Any:
