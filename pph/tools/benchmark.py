@@ -400,11 +400,16 @@ def collect_runs(specs: list[RunSpec], head: dict, directory: Path = RUNS
     refs = experiment_refs()
     records, stale = {}, {}
     for spec in specs:
+        committed = read_record(spec.name, directory)
         candidates = []
         if spec.name in refs:
-            candidates.append(record_from_ref(spec.name, refs[spec.name], recursions_of(spec)))
-        candidates.append(read_record(spec.name, directory))
-        candidates = [c for c in candidates if c is not None]
+            fresh = record_from_ref(spec.name, refs[spec.name], recursions_of(spec))
+            if fresh is not None and committed and committed["commit"] == fresh["commit"] \
+                    and "search_diagnostics" in committed:
+                # the table read once from the DVC cache that held the experiment's targets
+                fresh["search_diagnostics"] = committed["search_diagnostics"]
+            candidates.append(fresh)
+        candidates = [c for c in (*candidates, committed) if c is not None]
         for record in candidates:
             if not settings_mismatch(record["params"], spec, head):
                 records[spec.name] = record
@@ -512,11 +517,9 @@ def report_command(
     diag = {}
     if REFERENCE in records:
         record = records[REFERENCE]
-        committed = read_record(REFERENCE)  # its table, if made from the same experiment
-        known = (committed.get("search_diagnostics")
-                 if committed and committed["commit"] == record["commit"] else None)
+        known = record.get("search_diagnostics")  # from its record of the same commit
         diag = (search_diagnostics(record["ref"], known=known) if record["source"] == "ref"
-                else record.get("search_diagnostics", {}))
+                else known or {})
         record["search_diagnostics"] = diag
     summary["search_diagnostics"] = {REFERENCE: diag}
     for name, record in records.items():
