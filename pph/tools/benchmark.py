@@ -146,6 +146,9 @@ def plan() -> list[RunSpec]:
         RunSpec("bench-finetune", "training", finetune_label, f, overrides=finetune),
         RunSpec("bench-finetune-f05", "training", finetune_label, 0.05, overrides=finetune),
         RunSpec("bench-finetune-f50", "training", finetune_label, 0.5, overrides=finetune),
+        *(RunSpec(f"bench-no-visibility-seed{k}", LEVER_SEED, f"no visibility reasoning, seed {k}",
+                  f, seed=k, overrides=("filter.use_visibility=false", *_seeded(k)),
+                  repeats="bench-no-visibility") for k in (1, 2)),
     ]
 
 
