@@ -4,7 +4,7 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from scipy import stats
@@ -165,6 +165,7 @@ sample = hnp.arrays(np.float64, st.integers(2, 8),
 
 @settings(max_examples=150, deadline=None)
 @given(sample, sample)
+@example(np.array([1.0, 1.0]), np.array([2.22507386e-313, 0.0]))  # t overflows: inf, p = 0
 def test_property_matches_scipy_where_defined(a, b):
     t, p = welch_t_test(a, b)
     assert 0.0 <= p <= 1.0
@@ -176,7 +177,14 @@ def test_property_matches_scipy_where_defined(a, b):
         else:
             assert np.isinf(t) and p == 0.0
         return
-    assert np.isfinite(t)
+    # |t| <= 11 |mean_a - mean_b| / (largest range) for n <= 8 (a range d gives a variance of at
+    # least d^2 / (2 (n - 1))), so t is finite unless that bound leaves float64; beyond it t may
+    # overflow to +-inf, as documented (e.g. a = [1, 1], b = [2e-313, 0]: t ~ 1e313).
+    spread = max(np.ptp(a), np.ptp(b))
+    if abs(a.mean() / 2 - b.mean() / 2) / 1e300 < spread / 2:
+        assert np.isfinite(t)
+    elif np.isinf(t):
+        assert p == 0.0
     if _spread_ok(a) and _spread_ok(b):
         t_ref, p_ref = scipy_welch(a, b)
         assert abs(p - p_ref) <= P_ATOL
