@@ -100,6 +100,13 @@ def _seeded(seed: int) -> tuple[str, ...]:
     return tuple(f"{k}.seed={seed}" for k in ("data", "train", "infer", "search"))
 
 
+def _lever_seeds(name: str, label: str, keys: tuple[str, ...]) -> list[RunSpec]:
+    """The ablation ``name`` (settings ``keys``) again at seeds 1 and 2, paired with the full
+    method's seeds in its "Across seeds" table."""
+    return [RunSpec(f"{name}-seed{k}", LEVER_SEED, f"{label}, seed {k}", ABLATION_FRACTION,
+                    seed=k, overrides=(*keys, *_seeded(k)), repeats=name) for k in (1, 2)]
+
+
 def plan() -> list[RunSpec]:
     """The benchmark's experiments, in the order ``run`` takes them (most needed first)."""
     f = ABLATION_FRACTION
@@ -120,16 +127,13 @@ def plan() -> list[RunSpec]:
         RunSpec("bench-no-search-seed2", SELF_TRAINING_SEED, "plain self-training, seed 2", f,
                 seed=2, overrides=("search.enabled=false", *_seeded(2))),
         RunSpec("bench-no-seg-balance", "ablation", unbalanced, f, overrides=unbalanced_keys),
-        *(RunSpec(f"bench-no-seg-balance-seed{k}", LEVER_SEED, f"{unbalanced}, seed {k}", f,
-                  seed=k, overrides=(*unbalanced_keys, *_seeded(k)),
-                  repeats="bench-no-seg-balance") for k in (1, 2)),
+        *_lever_seeds("bench-no-seg-balance", unbalanced, unbalanced_keys),
         RunSpec("bench-online", "ablation", "online search (paper), from mid-training", f,
                 overrides=_online()),
         RunSpec("bench-no-agreement", "ablation", "no plane agreement", f,
                 overrides=("filter.use_agreement=false",)),
-        *(RunSpec(f"bench-no-agreement-seed{k}", LEVER_SEED, f"no plane agreement, seed {k}",
-                  f, seed=k, overrides=("filter.use_agreement=false", *_seeded(k)),
-                  repeats="bench-no-agreement") for k in (1, 2)),
+        *_lever_seeds("bench-no-agreement", "no plane agreement",
+                      ("filter.use_agreement=false",)),
         RunSpec("bench-alpha-decay", "ablation",
                 "Welch level x 0.2 per recursion (0.05, 0.01, 0.002)", f,
                 overrides=("infer.alpha_decay=0.2",)),
@@ -146,9 +150,8 @@ def plan() -> list[RunSpec]:
         RunSpec("bench-finetune", "training", finetune_label, f, overrides=finetune),
         RunSpec("bench-finetune-f05", "training", finetune_label, 0.05, overrides=finetune),
         RunSpec("bench-finetune-f50", "training", finetune_label, 0.5, overrides=finetune),
-        *(RunSpec(f"bench-no-visibility-seed{k}", LEVER_SEED, f"no visibility reasoning, seed {k}",
-                  f, seed=k, overrides=("filter.use_visibility=false", *_seeded(k)),
-                  repeats="bench-no-visibility") for k in (1, 2)),
+        *_lever_seeds("bench-no-visibility", "no visibility reasoning",
+                      ("filter.use_visibility=false",)),
     ]
 
 
