@@ -181,7 +181,7 @@ def test_property_matches_scipy_where_defined(a, b):
     # least d^2 / (2 (n - 1))), so t is finite unless that bound leaves float64; beyond it t may
     # overflow to +-inf, as documented (e.g. a = [1, 1], b = [2e-313, 0]: t ~ 1e313).
     spread = max(np.ptp(a), np.ptp(b))
-    if abs(a.mean() / 2 - b.mean() / 2) / 1e300 < spread / 2:
+    if abs(a.mean() - b.mean()) / 1e300 < spread:
         assert np.isfinite(t)
     elif np.isinf(t):
         assert p == 0.0
