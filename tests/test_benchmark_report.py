@@ -341,6 +341,46 @@ def test_partial_runs_read_only_their_recursions():
                                  targets=("evaluate@r2",))) == ("r2",)
 
 
+def test_added_recursions_are_read_and_planned(tmp_path):
+    """bench-r5 adds r4 and r5 after params.yaml's recursions: DVC's override adds them (and
+    sets them again in a workspace that has them), the config accepts them, the report reads
+    their metrics, and a run's params.yaml with them is the plan's."""
+    import shutil
+
+    import yaml
+    from dvc.utils.hydra import apply_overrides
+
+    from pph.config import _flatten as flatten_params
+    from pph.config import load_config
+    from pph.tools.benchmark import (
+        RECURSIONS,
+        exp_settings,
+        head_params,
+        plan,
+        recursions_of,
+        settings_mismatch,
+    )
+
+    spec = {s.name: s for s in plan()}["bench-r5"]
+    assert recursions_of(spec) == (*RECURSIONS, "r4", "r5")
+    assert recursions_of(RunSpec("x", "ablation", "x", 0.1, overrides=spec.overrides,
+                                 targets=("evaluate@r5",))) == ("r5",)
+    params = tmp_path / "params.yaml"
+    shutil.copy("params.yaml", params)
+    sets = [s for s in exp_settings(spec) if s.startswith("++")]
+    assert sets == ["++recursions.r4.prev=r3", "++recursions.r5.prev=r4"]
+    for _ in range(2):  # the second time over a params.yaml that already has them
+        apply_overrides(str(params), exp_settings(spec))
+    cfg = load_config(params)
+    assert {k: v.prev for k, v in cfg.recursions.items()} == {
+        "r1": "r0", "r2": "r1", "r3": "r2", "r4": "r3", "r5": "r4"}
+    run = dict(flatten_params(yaml.safe_load(params.read_text())))
+    assert settings_mismatch(run, spec, head_params()) == []
+    del run["recursions.r5.prev"]
+    assert settings_mismatch(run, spec, head_params()) == [
+        "recursions.r5.prev=missing (plan: 'r4')"]
+
+
 def _write_reports(tmp_path, names):
     for i, name in enumerate(names):
         (tmp_path / name).mkdir()

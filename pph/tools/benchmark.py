@@ -100,6 +100,17 @@ def _seeded(seed: int) -> tuple[str, ...]:
     return tuple(f"{k}.seed={seed}" for k in ("data", "train", "infer", "search"))
 
 
+def _more_recursions(last: int) -> tuple[str, ...]:
+    """Recursions after params.yaml's (``r4`` .. ``r<last>``, each after the one before), as
+    Hydra overrides that add a key (``++``: or set it where the workspace already has it)."""
+    return tuple(f"++recursions.r{k}.prev=r{k - 1}" for k in range(len(RECURSIONS), last + 1))
+
+
+def _plain(setting: str) -> str:
+    """``setting`` without Hydra's add prefix (``++key=value`` -> ``key=value``)."""
+    return setting.lstrip("+")
+
+
 def _lever_seeds(name: str, label: str, keys: tuple[str, ...]) -> list[RunSpec]:
     """The ablation ``name`` (settings ``keys``) again at seeds 1 and 2, paired with the full
     method's seeds in its "Across seeds" table."""
@@ -115,6 +126,7 @@ def plan() -> list[RunSpec]:
                       "epochs, lr 1e-4)")
     unbalanced = "unbalanced segmentation loss on pseudo-labels (the previous default)"
     unbalanced_keys = ("train.balance_unlabeled_seg=false",)
+    five = "five recursions (r4, r5 added: the paper's convergence check)"
     return [
         RunSpec("bench-f10", "fraction", "full method", f),
         RunSpec("bench-f100", "fraction", "100 % labels", 1.0, targets=("evaluate_r0",)),
@@ -152,6 +164,8 @@ def plan() -> list[RunSpec]:
         RunSpec("bench-finetune-f50", "training", finetune_label, 0.5, overrides=finetune),
         *_lever_seeds("bench-no-visibility", "no visibility reasoning",
                       ("filter.use_visibility=false",)),
+        RunSpec("bench-r5", "ablation", five, f, overrides=_more_recursions(5)),
+        *_lever_seeds("bench-r5", five, _more_recursions(5)),
     ]
 
 
@@ -172,7 +186,7 @@ def exp_settings(spec: RunSpec) -> list[str]:
 def exp_command(spec: RunSpec) -> list[str]:
     """``dvc exp run`` argv of one experiment (:func:`exp_settings`)."""
     sets = exp_settings(spec)
-    load_config("params.yaml", sets)  # a typo stops here, before DVC edits params.yaml
+    load_config("params.yaml", [_plain(s) for s in sets])  # a typo stops here, before DVC runs
     argv = ["dvc", "exp", "run", "-n", spec.name]
     for s in sets:
         argv += ["-S", s]
@@ -370,7 +384,7 @@ def planned_params(spec: RunSpec, base: dict) -> dict[str, Any]:
     """Every leaf of ``base`` (HEAD's ``params.yaml``) with :func:`exp_settings` applied: the
     params the plan's run of ``spec`` has."""
     params = dict(flatten_params(base))
-    params.update(parse_override(setting) for setting in exp_settings(spec))
+    params.update(parse_override(_plain(setting)) for setting in exp_settings(spec))
     return params
 
 
@@ -431,13 +445,16 @@ def collect_runs(specs: list[RunSpec], head: dict, directory: Path = RUNS
 
 
 def recursions_of(spec: RunSpec) -> tuple[str, ...]:
-    """The recursions an experiment reproduces: all, or those its ``targets`` name (a run of
+    """The recursions an experiment reproduces: all (with those its overrides add to
+    params.yaml's: :func:`_more_recursions`), or those its ``targets`` name (a run of
     ``evaluate_r0`` only still carries the workspace's older ``reports/r1..`` files, which are
     not its results)."""
+    added = tuple(key.split(".")[1] for key, _ in map(parse_override, map(_plain, spec.overrides))
+                  if key.startswith("recursions."))
+    every = RECURSIONS + tuple(dict.fromkeys(r for r in added if r not in RECURSIONS))
     if not spec.targets:
-        return RECURSIONS
-    return tuple(r for r in RECURSIONS
-                 if any(t.endswith((f"_{r}", f"@{r}")) for t in spec.targets))
+        return every
+    return tuple(r for r in every if any(t.endswith((f"_{r}", f"@{r}")) for t in spec.targets))
 
 
 def search_diagnostics(
