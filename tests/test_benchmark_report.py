@@ -267,7 +267,7 @@ def test_plan_commands_are_valid_experiments():
         argv = exp_command(s)
         assert argv[:5] == ["dvc", "exp", "run", "-n", s.name]
         assert f"data.labeled_fraction={s.labeled_fraction!r}" in argv
-        assert all(o in argv for o in s.overrides)
+        assert all(o in argv or f"++{o}" in argv for o in s.overrides)  # ++: a key added
 
 
 def test_plane_choice_stats_matches_counting():
@@ -345,6 +345,7 @@ def test_added_recursions_are_read_and_planned(tmp_path):
     """bench-r5 adds r4 and r5 after params.yaml's recursions: DVC's override adds them (and
     sets them again in a workspace that has them), the config accepts them, the report reads
     their metrics, and a run's params.yaml with them is the plan's."""
+    import itertools
     import shutil
 
     import yaml
@@ -354,7 +355,7 @@ def test_added_recursions_are_read_and_planned(tmp_path):
     from pph.config import load_config
     from pph.tools.benchmark import (
         RECURSIONS,
-        exp_settings,
+        exp_command,
         head_params,
         plan,
         recursions_of,
@@ -367,10 +368,12 @@ def test_added_recursions_are_read_and_planned(tmp_path):
                                  targets=("evaluate@r5",))) == ("r5",)
     params = tmp_path / "params.yaml"
     shutil.copy("params.yaml", params)
-    sets = [s for s in exp_settings(spec) if s.startswith("++")]
-    assert sets == ["++recursions.r4.prev=r3", "++recursions.r5.prev=r4"]
+    argv = exp_command(spec)
+    sets = [v for k, v in itertools.pairwise(argv) if k == "-S"]
+    assert [s for s in sets if s.startswith("++")] == [
+        "++recursions.r4.prev=r3", "++recursions.r5.prev=r4"]  # only the keys params.yaml lacks
     for _ in range(2):  # the second time over a params.yaml that already has them
-        apply_overrides(str(params), exp_settings(spec))
+        apply_overrides(str(params), sets)
     cfg = load_config(params)
     assert {k: v.prev for k, v in cfg.recursions.items()} == {
         "r1": "r0", "r2": "r1", "r3": "r2", "r4": "r3", "r5": "r4"}

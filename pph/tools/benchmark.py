@@ -43,7 +43,7 @@ from pipeline.report.study import (
 from pipeline.report.throughput import throughput_markdown
 from pipeline.runtime.atomic import write_bytes, write_text
 from pph.config import _flatten as flatten_params  # dotted leaves, lists as values
-from pph.config import load_config, parse_override, profile_overrides
+from pph.config import load_config, parse_override, profile_overrides, read_yaml
 from pph.options import user_errors
 from pph.tools.bench_runs import (
     RECURSIONS,
@@ -101,14 +101,9 @@ def _seeded(seed: int) -> tuple[str, ...]:
 
 
 def _more_recursions(last: int) -> tuple[str, ...]:
-    """Recursions after params.yaml's (``r4`` .. ``r<last>``, each after the one before), as
-    Hydra overrides that add a key (``++``: or set it where the workspace already has it)."""
-    return tuple(f"++recursions.r{k}.prev=r{k - 1}" for k in range(len(RECURSIONS), last + 1))
-
-
-def _plain(setting: str) -> str:
-    """``setting`` without Hydra's add prefix (``++key=value`` -> ``key=value``)."""
-    return setting.lstrip("+")
+    """Recursions after params.yaml's ``r1..r3``: ``r4`` .. ``r<last>``, each after the one
+    before (keys params.yaml lacks: :func:`exp_command` passes them as Hydra additions)."""
+    return tuple(f"recursions.r{k}.prev=r{k - 1}" for k in range(len(RECURSIONS), last + 1))
 
 
 def _lever_seeds(name: str, label: str, keys: tuple[str, ...]) -> list[RunSpec]:
@@ -186,10 +181,13 @@ def exp_settings(spec: RunSpec) -> list[str]:
 def exp_command(spec: RunSpec) -> list[str]:
     """``dvc exp run`` argv of one experiment (:func:`exp_settings`)."""
     sets = exp_settings(spec)
-    load_config("params.yaml", [_plain(s) for s in sets])  # a typo stops here, before DVC runs
+    load_config("params.yaml", sets)  # a typo stops here, before DVC edits params.yaml
+    present = {key for key, _ in flatten_params(read_yaml(Path("params.yaml")))}
     argv = ["dvc", "exp", "run", "-n", spec.name]
     for s in sets:
-        argv += ["-S", s]
+        # a key params.yaml lacks (an added recursion) is a Hydra addition; ``++`` also sets
+        # it where DVC left a previous experiment's params.yaml with it
+        argv += ["-S", s if s.split("=", 1)[0] in present else f"++{s}"]
     return argv + list(spec.targets)
 
 
@@ -384,7 +382,7 @@ def planned_params(spec: RunSpec, base: dict) -> dict[str, Any]:
     """Every leaf of ``base`` (HEAD's ``params.yaml``) with :func:`exp_settings` applied: the
     params the plan's run of ``spec`` has."""
     params = dict(flatten_params(base))
-    params.update(parse_override(_plain(setting)) for setting in exp_settings(spec))
+    params.update(parse_override(setting) for setting in exp_settings(spec))
     return params
 
 
@@ -449,9 +447,9 @@ def recursions_of(spec: RunSpec) -> tuple[str, ...]:
     params.yaml's: :func:`_more_recursions`), or those its ``targets`` name (a run of
     ``evaluate_r0`` only still carries the workspace's older ``reports/r1..`` files, which are
     not its results)."""
-    added = tuple(key.split(".")[1] for key, _ in map(parse_override, map(_plain, spec.overrides))
-                  if key.startswith("recursions."))
-    every = RECURSIONS + tuple(dict.fromkeys(r for r in added if r not in RECURSIONS))
+    added = (key.split(".")[1] for key, _ in map(parse_override, spec.overrides)
+             if key.startswith("recursions."))
+    every = RECURSIONS + tuple(r for r in added if r not in RECURSIONS)
     if not spec.targets:
         return every
     return tuple(r for r in every if any(t.endswith((f"_{r}", f"@{r}")) for t in spec.targets))
