@@ -102,6 +102,9 @@ filter:
   use_visibility: true
   use_agreement: true
   occlusion_threshold: 0.5
+  oracle_labels: false       # diagnostic, not the method: the ground-truth segmentation of the
+                             # unlabeled samples replaces the pseudo-labels (every pixel certain),
+                             # the ceiling of any filter (reports/benchmark_notes.md)
 
 search:
   enabled: true              # false: plain self-training (target = own prediction)

@@ -149,6 +149,7 @@ class FilterSection:
     use_visibility: bool
     use_agreement: bool
     occlusion_threshold: float
+    oracle_labels: bool  # diagnostic: the ground-truth segmentation as pseudo-labels
 
 
 @dataclass(frozen=True)

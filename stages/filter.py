@@ -16,7 +16,7 @@ import typer
 
 from pipeline.data.prepared import load_unlabeled
 from pipeline.pseudo import io as artifacts
-from pipeline.pseudo.labelling import filter_pseudo_labels
+from pipeline.pseudo.labelling import filter_pseudo_labels, with_oracle_labels
 from pipeline.pseudo.quality import filter_metrics, write_metrics
 from pipeline.runtime import distributed
 from pipeline.runtime.distributed import Shard
@@ -34,7 +34,8 @@ def command(
     metrics_out: opt.MetricsOutOpt = ...,
 ) -> None:
     """Write the pseudo-label L_E per unlabeled sample (MC certainty, then visibility with depth
-    reversal, then plane agreement) and its quality (filter.json)."""
+    reversal, then plane agreement) and its quality (filter.json); with filter.oracle_labels
+    the ground-truth segmentation instead (a diagnostic ceiling)."""
     cfg, recursion = common.config(), common.recursion
     hulls = build_hulls(cfg.data)
     unlabeled = load_unlabeled(data, hulls)
@@ -74,6 +75,8 @@ def command(
             occlusion_threshold=cfg.filter.occlusion_threshold,
             where=str(mc),
         )
+        if cfg.filter.oracle_labels:
+            filtered = with_oracle_labels(filtered, mine.segmentation, where=str(data))
         artifacts.write_filtered(out, filtered, extra, shard)
         report(filtered, mc_rows, shard)
 

@@ -107,6 +107,29 @@ def filter_pseudo_labels(
                         direction, visible, agreement)
 
 
+def with_oracle_labels(filtered: FilteredRows, segmentation: np.ndarray,
+                       where: str = "data") -> FilteredRows:
+    """``filtered`` with the ground-truth planar segmentation ``(N, H, W)`` uint8 (the prepared
+    data's ``segmentation``, samples in the same order) as both pseudo-labels, every pixel
+    certain; the depth direction, plane visibility and agreement stay the filter's.
+
+    A diagnostic, not the method: the ceiling of any filter for the same predictions (what
+    the search and the segmentation branch could reach with perfect labels). ``where`` names
+    the data in the error for a shape that does not match."""
+    if filtered.pseudo_labels is None:
+        raise ValueError("with_oracle_labels: filtered rows without pseudo_labels")
+    expected = filtered.pseudo_labels.shape
+    if segmentation.shape != expected:
+        raise DataError(f"{where}: field segmentation_png: expected {len(filtered.sample_ids)} "
+                        f"maps of {expected[1]}x{expected[2]}, got shape "
+                        f"{tuple(segmentation.shape)}")
+    labels = np.array(segmentation, dtype=np.uint8)  # a copy: the caller keeps its maps
+    if np.any(labels == UNCERTAIN):
+        raise DataError(f"{where}: field segmentation_png: value {UNCERTAIN} is the uncertain "
+                        "class, not a plane")
+    return filtered._replace(pseudo_labels=labels, search_labels=labels.copy())
+
+
 def search_targets(
     hulls: HullSet,
     categories: list[str],
