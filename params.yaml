@@ -102,9 +102,11 @@ filter:
   use_visibility: true
   use_agreement: true
   occlusion_threshold: 0.5
-  oracle_labels: false       # diagnostic, not the method: the ground-truth segmentation of the
-                             # unlabeled samples replaces the pseudo-labels (every pixel certain),
-                             # the ceiling of any filter (reports/benchmark_notes.md)
+  oracle_labels: none        # none | search | all. A diagnostic, not the method: the
+                             # ground-truth segmentation of the unlabeled samples (every pixel
+                             # certain) replaces the labels the search scores against (search)
+                             # or those and the segmentation branch's (all): the ceiling of any
+                             # filter (reports/benchmark_notes.md)
 
 search:
   enabled: true              # false: plain self-training (target = own prediction)

@@ -149,7 +149,9 @@ class FilterSection:
     use_visibility: bool
     use_agreement: bool
     occlusion_threshold: float
-    oracle_labels: bool  # diagnostic: the ground-truth segmentation as pseudo-labels
+    # diagnostic, not the method: the ground-truth segmentation replaces the search's labels
+    # ("search") or both label maps ("all"; pipeline.pseudo.labelling.with_oracle_labels)
+    oracle_labels: Literal["none", "search", "all"]
 
 
 @dataclass(frozen=True)

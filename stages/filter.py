@@ -34,8 +34,9 @@ def command(
     metrics_out: opt.MetricsOutOpt = ...,
 ) -> None:
     """Write the pseudo-label L_E per unlabeled sample (MC certainty, then visibility with depth
-    reversal, then plane agreement) and its quality (filter.json); with filter.oracle_labels
-    the ground-truth segmentation instead (a diagnostic ceiling)."""
+    reversal, then plane agreement) and its quality (filter.json); filter.oracle_labels puts
+    the ground-truth segmentation in place of the search's labels or of both (a diagnostic
+    ceiling)."""
     cfg, recursion = common.config(), common.recursion
     hulls = build_hulls(cfg.data)
     unlabeled = load_unlabeled(data, hulls)
@@ -75,8 +76,9 @@ def command(
             occlusion_threshold=cfg.filter.occlusion_threshold,
             where=str(mc),
         )
-        if cfg.filter.oracle_labels:
-            filtered = with_oracle_labels(filtered, mine.segmentation, where=str(data))
+        if cfg.filter.oracle_labels != "none":
+            filtered = with_oracle_labels(filtered, mine.segmentation, cfg.filter.oracle_labels,
+                                          where=str(data))
         artifacts.write_filtered(out, filtered, extra, shard)
         report(filtered, mc_rows, shard)
 

@@ -1,5 +1,6 @@
-"""``filter.oracle_labels``: the ground-truth segmentation replaces the pseudo-labels (a
-diagnostic ceiling of the filter), in the library and through the real ``pph filter``."""
+"""``filter.oracle_labels``: the ground-truth segmentation replaces the search's labels or both
+label maps (a diagnostic ceiling of the filter), in the library and through the real
+``pph filter``."""
 
 from __future__ import annotations
 
@@ -24,25 +25,35 @@ def rows(n: int = 3, size: int = 8) -> FilteredRows:
                         rng.random((n, 2)).astype(np.float32))
 
 
-def test_oracle_replaces_both_label_maps_and_keeps_the_rest():
+@pytest.mark.parametrize("maps", ["search", "all"])
+def test_oracle_replaces_the_named_label_maps_and_keeps_the_rest(maps):
     filtered = rows()
     truth = np.random.default_rng(1).integers(0, 3, (3, 8, 8)).astype(np.uint8)
-    out = with_oracle_labels(filtered, truth)
-    np.testing.assert_array_equal(out.pseudo_labels, truth)
+    out = with_oracle_labels(filtered, truth, maps)
     np.testing.assert_array_equal(out.search_labels, truth)
-    assert not np.any(out.pseudo_labels == UNCERTAIN)
+    if maps == "all":
+        np.testing.assert_array_equal(out.pseudo_labels, truth)
+    else:  # the segmentation branch keeps the filter's labels, uncertain pixels and all
+        np.testing.assert_array_equal(out.pseudo_labels, filtered.pseudo_labels)
+        assert np.any(out.pseudo_labels == UNCERTAIN)
+    assert not np.any(out.search_labels == UNCERTAIN)
     np.testing.assert_array_equal(out.direction, filtered.direction)
     np.testing.assert_array_equal(out.agreement, filtered.agreement)
     assert out.sample_ids == filtered.sample_ids
     before = truth.copy()
     truth[:] = 1  # the result is no view of the input
-    np.testing.assert_array_equal(out.pseudo_labels, before)
+    np.testing.assert_array_equal(out.search_labels, before)
 
 
 @pytest.mark.parametrize("shape", [(2, 8, 8), (3, 8, 9)])
 def test_oracle_refuses_maps_of_another_shape(shape):
     with pytest.raises(DataError, match=r"train.parquet: field segmentation_png: expected 3 "):
         with_oracle_labels(rows(), np.zeros(shape, np.uint8), where="train.parquet")
+
+
+def test_oracle_refuses_an_unknown_choice_of_maps():
+    with pytest.raises(ValueError, match="maps must be 'search' or 'all', got 'none'"):
+        with_oracle_labels(rows(), np.zeros((3, 8, 8), np.uint8), "none")
 
 
 def test_oracle_refuses_the_uncertain_value_as_a_class():
@@ -52,19 +63,37 @@ def test_oracle_refuses_the_uncertain_value_as_a_class():
         with_oracle_labels(rows(), truth)
 
 
-def test_filter_stage_writes_the_ground_truth_with_oracle_labels(tiny_pipeline, tmp_path):
+@pytest.mark.parametrize("maps", ["search", "all"])
+def test_filter_stage_writes_the_ground_truth_with_oracle_labels(tiny_pipeline, tmp_path, maps):
     data = tiny_pipeline.root / "data/prepared/train.parquet"
     res = tiny_pipeline.run(
         "filter", "-r", "r1", "--no-progress", "--mc", str(tiny_pipeline.root / "data/r1/mc"),
         "--data", str(data), "--out", "filtered", "--metrics-out", "filter.json",
-        cwd=tmp_path, sets=(*tiny_pipeline.sets, "filter.oracle_labels=true"))
+        cwd=tmp_path, sets=(*tiny_pipeline.sets, f"filter.oracle_labels={maps}"))
     assert res.returncode == 0, res.stderr[-3000:]
-    hulls = load_hulls("synthetic")
-    unlabeled = load_unlabeled(data, hulls)
+    unlabeled = load_unlabeled(data, load_hulls("synthetic"))
     filtered = read_filtered(tmp_path / "filtered", unlabeled)
-    np.testing.assert_array_equal(filtered.pseudo_labels, unlabeled.segmentation)
+    default = read_filtered(tiny_pipeline.root / "data/r1/filtered", unlabeled)
     np.testing.assert_array_equal(filtered.search_labels, unlabeled.segmentation)
+    expected = unlabeled.segmentation if maps == "all" else default.pseudo_labels
+    np.testing.assert_array_equal(filtered.pseudo_labels, expected)
+    np.testing.assert_array_equal(filtered.direction, default.direction)
     metrics = json.loads((tmp_path / "filter.json").read_text())
-    assert metrics["certain_fraction"]["mean"] == 1.0
-    assert metrics["certain_accuracy"]["mean"] == 1.0
-    assert "certain-pixel accuracy 100.0%" in res.stdout
+    default_metrics = json.loads((tiny_pipeline.root / "reports/r1/filter.json").read_text())
+    if maps == "all":  # the metrics describe the labels the segmentation branch trains on
+        assert metrics["certain_fraction"]["mean"] == 1.0
+        assert metrics["certain_accuracy"]["mean"] == 1.0
+        assert "certain-pixel accuracy 100.0%" in res.stdout
+    else:
+        assert metrics == default_metrics
+
+
+def test_filter_stage_refuses_an_unknown_oracle_choice(tiny_pipeline, tmp_path):
+    res = tiny_pipeline.run(
+        "filter", "-r", "r1", "--no-progress", "--mc", str(tiny_pipeline.root / "data/r1/mc"),
+        "--data", str(tiny_pipeline.root / "data/prepared/train.parquet"), "--out", "filtered",
+        "--metrics-out", "filter.json", cwd=tmp_path,
+        sets=(*tiny_pipeline.sets, "filter.oracle_labels=true"))
+    assert res.returncode == 2, res.stderr[-3000:]
+    assert "filter.oracle_labels" in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "filtered").exists()

@@ -107,15 +107,19 @@ def filter_pseudo_labels(
                         direction, visible, agreement)
 
 
-def with_oracle_labels(filtered: FilteredRows, segmentation: np.ndarray,
+def with_oracle_labels(filtered: FilteredRows, segmentation: np.ndarray, maps: str = "all",
                        where: str = "data") -> FilteredRows:
     """``filtered`` with the ground-truth planar segmentation ``(N, H, W)`` uint8 (the prepared
-    data's ``segmentation``, samples in the same order) as both pseudo-labels, every pixel
-    certain; the depth direction, plane visibility and agreement stay the filter's.
+    data's ``segmentation``, samples in the same order), every pixel certain, as the search's
+    labels (``maps="search"``: the segmentation branch still trains on the pseudo-labels) or
+    as both label maps (``"all"``); the depth direction, plane visibility and agreement stay
+    the filter's.
 
-    A diagnostic, not the method: the ceiling of any filter for the same predictions (what
-    the search and the segmentation branch could reach with perfect labels). ``where`` names
-    the data in the error for a shape that does not match."""
+    A diagnostic, not the method: the ceiling of any filter for the same predictions (what the
+    search, and with ``"all"`` the segmentation branch, could reach with perfect labels).
+    ``where`` names the data in the error for maps that do not match."""
+    if maps not in ("search", "all"):
+        raise ValueError(f"with_oracle_labels: maps must be 'search' or 'all', got {maps!r}")
     if filtered.pseudo_labels is None:
         raise ValueError("with_oracle_labels: filtered rows without pseudo_labels")
     expected = filtered.pseudo_labels.shape
@@ -127,6 +131,8 @@ def with_oracle_labels(filtered: FilteredRows, segmentation: np.ndarray,
     if np.any(labels == UNCERTAIN):
         raise DataError(f"{where}: field segmentation_png: value {UNCERTAIN} is the uncertain "
                         "class, not a plane")
+    if maps == "search":
+        return filtered._replace(search_labels=labels)
     return filtered._replace(pseudo_labels=labels, search_labels=labels.copy())
 
 

@@ -161,9 +161,11 @@ def plan() -> list[RunSpec]:
                       ("filter.use_visibility=false",)),
         RunSpec("bench-r5", "ablation", five, f, overrides=_more_recursions(5)),
         *_lever_seeds("bench-r5", five, _more_recursions(5)),
-        RunSpec("bench-oracle-labels", "ablation",
-                "ground-truth segmentation as pseudo-labels (a ceiling, not the method)", f,
-                overrides=("filter.oracle_labels=true",)),
+        RunSpec("bench-oracle-search", "ablation", "ground-truth segmentation for the search "
+                "only (a ceiling, not the method)", f, overrides=("filter.oracle_labels=search",)),
+        RunSpec("bench-oracle-labels", "ablation", "ground-truth segmentation for the search "
+                "and the segmentation branch (a ceiling, not the method)", f,
+                overrides=("filter.oracle_labels=all",)),
     ]
 
 
@@ -369,7 +371,7 @@ def read_curves(directory: Path) -> list[dict]:
 ADDED_KEYS: dict[str, Any] = {
     "train.balance_unlabeled_seg": False,
     "infer.alpha_decay": 1.0,
-    "filter.oracle_labels": False,
+    "filter.oracle_labels": "none",
 }
 _MISSING = object()
 
