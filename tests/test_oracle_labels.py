@@ -8,6 +8,7 @@ import json
 
 import numpy as np
 import pytest
+from test_reliability_inputs import assert_refused, no_outputs, prepared, run_filter
 
 from pipeline import UNCERTAIN
 from pipeline.data.prepared import load_unlabeled
@@ -65,13 +66,9 @@ def test_oracle_refuses_the_uncertain_value_as_a_class():
 
 @pytest.mark.parametrize("maps", ["search", "all"])
 def test_filter_stage_writes_the_ground_truth_with_oracle_labels(tiny_pipeline, tmp_path, maps):
-    data = tiny_pipeline.root / "data/prepared/train.parquet"
-    res = tiny_pipeline.run(
-        "filter", "-r", "r1", "--no-progress", "--mc", str(tiny_pipeline.root / "data/r1/mc"),
-        "--data", str(data), "--out", "filtered", "--metrics-out", "filter.json",
-        cwd=tmp_path, sets=(*tiny_pipeline.sets, f"filter.oracle_labels={maps}"))
+    res = run_filter(tiny_pipeline, tmp_path, sets=(f"filter.oracle_labels={maps}",))
     assert res.returncode == 0, res.stderr[-3000:]
-    unlabeled = load_unlabeled(data, load_hulls("synthetic"))
+    unlabeled = load_unlabeled(prepared(tiny_pipeline), load_hulls("synthetic"))
     filtered = read_filtered(tmp_path / "filtered", unlabeled)
     default = read_filtered(tiny_pipeline.root / "data/r1/filtered", unlabeled)
     np.testing.assert_array_equal(filtered.search_labels, unlabeled.segmentation)
@@ -89,11 +86,6 @@ def test_filter_stage_writes_the_ground_truth_with_oracle_labels(tiny_pipeline, 
 
 
 def test_filter_stage_refuses_an_unknown_oracle_choice(tiny_pipeline, tmp_path):
-    res = tiny_pipeline.run(
-        "filter", "-r", "r1", "--no-progress", "--mc", str(tiny_pipeline.root / "data/r1/mc"),
-        "--data", str(tiny_pipeline.root / "data/prepared/train.parquet"), "--out", "filtered",
-        "--metrics-out", "filter.json", cwd=tmp_path,
-        sets=(*tiny_pipeline.sets, "filter.oracle_labels=true"))
-    assert res.returncode == 2, res.stderr[-3000:]
-    assert "filter.oracle_labels" in res.stderr and "Traceback" not in res.stderr
-    assert not (tmp_path / "filtered").exists()
+    res = run_filter(tiny_pipeline, tmp_path, sets=("filter.oracle_labels=true",))
+    assert_refused(res, "filter.oracle_labels")
+    assert no_outputs(tmp_path, "filtered", "filter.json")

@@ -83,11 +83,14 @@ def run_train(tiny, cwd: Path, data: Path, sets=()):
                     sets=(*tiny.sets, *sets))
 
 
-def run_filter(tiny, cwd: Path, mc: Path | None = None, data: Path | None = None):
+def run_filter(tiny, cwd: Path, mc: Path | None = None, data: Path | None = None,
+               sets: tuple[str, ...] = ()):
+    """``pph filter -r r1`` of the tiny pipeline, writing ``filtered`` and ``filter.json`` in
+    ``cwd``; ``sets`` overrides after the tiny profile's."""
     return tiny.run("filter", "-r", "r1", "--no-progress",
                     "--mc", str(mc or tiny.root / "data/r1/mc"),
                     "--data", str(data or prepared(tiny)), "--out", "filtered",
-                    "--metrics-out", "filter.json", cwd=cwd)
+                    "--metrics-out", "filter.json", cwd=cwd, sets=(*tiny.sets, *sets))
 
 
 def run_search(tiny, cwd: Path, mc: Path):
