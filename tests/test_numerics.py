@@ -15,7 +15,14 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.runtime.numerics import AVX2_ENV, MODE_VAR, numerics_mode, pin_cpu_numerics
+from pipeline.runtime.numerics import (
+    AVX2_ENV,
+    MODE_VAR,
+    cpu_flags,
+    numerics_mode,
+    opencv_disable,
+    pin_cpu_numerics,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -109,3 +116,41 @@ def test_pinning_after_torch_loaded_warns_only_when_it_changes_something(monkeyp
     with pytest.warns(RuntimeWarning, match="already imported"):
         pin_cpu_numerics()
     assert os.environ["ATEN_CPU_CAPABILITY"] == "avx2"
+
+
+def test_opencv_is_told_to_disable_only_the_groups_the_cpu_may_have(tmp_path):
+    zen4 = {"avx2", "avx512f", "avx512bw", "avx512_vnni"}  # AVX-512 VNNI, no AVX_VNNI
+    assert opencv_disable(zen4) == "AVX512-SKX,AVX512-CLX"
+    assert opencv_disable(zen4 | {"avx_vnni"}) == "AVX512-SKX,AVX512-CLX,AVX_VNNI"
+    assert opencv_disable({"avx2", "fma", "avx_vnni"}) == "AVX_VNNI"  # e.g. Alder Lake
+    assert opencv_disable({"avx2", "fma"}) == ""
+    assert opencv_disable(None) == "AVX512-SKX,AVX512-CLX,AVX_VNNI"  # flags unknown: all
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nflags\t\t: fpu avx2 avx512f\n\nprocessor\t: 1\n")
+    assert cpu_flags(info) == {"fpu", "avx2", "avx512f"}
+    info.write_text("processor\t: 0\n")
+    assert cpu_flags(info) is None and cpu_flags(tmp_path / "missing") is None
+
+
+@needs_avx2
+def test_stage_processes_run_opencv_at_avx2_without_warnings():
+    """OpenCV's dispatch stops at AVX2 (every group above it unavailable, marked ``?``) and it
+    prints no warning about the groups it was told to disable."""
+    code = (
+        "import sys; sys.argv = ['pph', 'hulls']; import pph.cli; import cv2; "
+        "print(cv2.getCPUFeaturesLine())"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in AVX2_ENV and k != MODE_VAR}
+    res = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=ROOT,
+        env={**env, "PYTHONPATH": str(ROOT)},
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "OPENCV" not in res.stderr, res.stderr
+    dispatched = res.stdout.split()
+    above = dispatched[dispatched.index("*AVX2") + 1 :]
+    assert all(group.endswith("?") for group in above), res.stdout

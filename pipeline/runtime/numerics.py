@@ -19,10 +19,41 @@ from __future__ import annotations
 import os
 import sys
 import warnings
-from collections.abc import MutableMapping
+from collections.abc import Collection, MutableMapping
+from pathlib import Path
 
 MODE_VAR = "PPH_NUMERICS"
 MODES = ("avx2", "native")
+
+# OpenCV's dispatch groups above AVX2, each with the Linux CPU flag without which a CPU cannot
+# have it. OpenCV prints a warning at start-up for each group it is told to disable that the CPU
+# lacks (every stage's log, on e.g. an AMD EPYC without AVX_VNNI), so only those the CPU may
+# have are listed; a group the CPU lacks runs nowhere, listed or not.
+OPENCV_ABOVE_AVX2 = (
+    ("AVX512-SKX", "avx512f"),
+    ("AVX512-CLX", "avx512_vnni"),
+    ("AVX_VNNI", "avx_vnni"),
+)
+
+
+def cpu_flags(cpuinfo: str | Path = "/proc/cpuinfo") -> frozenset[str] | None:
+    """The CPU's feature flags as Linux's ``/proc/cpuinfo`` lists them; None where it cannot
+    be read or lists none (another OS)."""
+    try:
+        text = Path(cpuinfo).read_text()
+    except OSError:
+        return None
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            return frozenset(line.split(":", 1)[1].split()) or None
+    return None
+
+
+def opencv_disable(flags: Collection[str] | None) -> str:
+    """``OPENCV_CPU_DISABLE``: OpenCV's groups above AVX2 that a CPU with ``flags`` may have
+    (all of them when the flags are unknown)."""
+    return ",".join(name for name, flag in OPENCV_ABOVE_AVX2 if flags is None or flag in flags)
+
 
 # Each switch, with the library it steers (the value is what an AVX2-only machine picks itself).
 AVX2_ENV: dict[str, str] = {
@@ -32,7 +63,7 @@ AVX2_ENV: dict[str, str] = {
     "ONEDNN_MAX_CPU_ISA": "AVX2",  # oneDNN (torch's convolutions): JIT code up to AVX2
     "NPY_DISABLE_CPU_FEATURES": "X86_V4,AVX512_ICL,AVX512_SPR",  # numpy's SIMD dispatch
     "OPENBLAS_CORETYPE": "Haswell",  # numpy's BLAS: the AVX2 kernels of OpenBLAS
-    "OPENCV_CPU_DISABLE": "AVX512-SKX,AVX512-CLX,AVX_VNNI",  # OpenCV's dispatched kernels
+    "OPENCV_CPU_DISABLE": opencv_disable(cpu_flags()),  # OpenCV's dispatched kernels
     "NUMBA_CPU_NAME": "haswell",  # numba compiles for AVX2 + FMA, not for the host CPU
     "OPENBLAS_NUM_THREADS": "1",  # numpy's small products: one thread, one summation order
     "NUMBA_NUM_THREADS": "1",  # the numba kernels are single-threaded by design
