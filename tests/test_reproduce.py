@@ -13,6 +13,7 @@ import yaml
 
 from pipeline.report.reproduce import (
     Moved,
+    changed_dependencies,
     flatten,
     moved_figures,
     moved_outputs,
@@ -49,6 +50,24 @@ def test_moved_outputs_compares_lock_hashes_per_stage():
     new = {"stages": {"a": {"outs": [{"path": "o1", "md5": "1"}, {"path": "o2", "md5": "9"}]}}}
     assert moved_outputs(lock, lock) == []
     assert moved_outputs(lock, new) == [Moved("dvc.lock:a/o2", "2", "9")]
+
+
+def test_changed_dependencies_names_each_path_and_param_file_with_its_stages():
+    def stage(code: str, lr: float) -> dict:
+        return {
+            "deps": [{"path": "pipeline/x.py", "md5": code}, {"path": "data/d", "md5": "d"}],
+            "params": {"params.yaml": {"train.lr": lr}},
+            "outs": [{"path": "o", "md5": "o"}],
+        }
+
+    lock = {"stages": {"a": stage("1", 0.1), "b": stage("1", 0.1)}}
+    assert changed_dependencies(lock, lock) == {}
+    new = {"stages": {"a": stage("2", 0.1), "b": stage("2", 0.2), "c": stage("1", 0.1)}}
+    assert changed_dependencies(lock, new) == {
+        "data/d": ["c"],
+        "params:params.yaml": ["b", "c"],
+        "pipeline/x.py": ["a", "b", "c"],
+    }
 
 
 def test_outside_tolerance_uses_r0_and_final_sigmas():
@@ -147,3 +166,21 @@ def test_reproduce_names_a_moved_output_hash_and_a_missing_file(committed_repo):
     assert "reports/r1/metrics.json: 'present' -> 'missing'" in res.stdout
     res = _reproduce(committed_repo, "--tolerance", "2")
     assert res.returncode == 2 and "reports/r1/metrics.json: missing" in res.stderr
+
+
+def test_reproduce_says_when_only_the_locked_code_changed(committed_repo):
+    """Outputs the same, a dependency's hash not: the lock needs committing, and which
+    dependency changed for which stages is named."""
+    lock = yaml.safe_load((committed_repo / "dvc.lock").read_text())
+    for entry in lock["stages"].values():
+        entry["deps"] = [{"path": "pipeline/x.py", "md5": "new"}]
+    (committed_repo / "dvc.lock").write_text(yaml.safe_dump(lock))
+    res = _reproduce(committed_repo)
+    assert res.returncode == 1
+    assert "every figure and output hash matches HEAD, but dvc.lock records other code" in (
+        res.stdout
+    )
+    assert (
+        "dvc.lock dependency pipeline/x.py: changed for 2 stage(s) (evaluate_r0, evaluate_r1)"
+        in res.stdout
+    )

@@ -92,6 +92,30 @@ def moved_outputs(committed_lock: Mapping[str, Any], new_lock: Mapping[str, Any]
     ]
 
 
+def changed_dependencies(
+    committed_lock: Mapping[str, Any], new_lock: Mapping[str, Any]
+) -> dict[str, list[str]]:
+    """``{dependency: [stages]}``: every dependency path (or ``params:<file>``) whose recorded
+    hash or values differ between two ``dvc.lock`` files, or that one of them lacks, with the
+    stages that record it so (the code or params changed after the committed lock was made)."""
+
+    def entries(lock: Mapping[str, Any]) -> dict[tuple[str, str], Any]:
+        out: dict[tuple[str, str], Any] = {}
+        for stage, entry in (lock.get("stages") or {}).items():
+            for dep in entry.get("deps") or []:
+                out[(stage, str(dep.get("path")))] = dep.get("md5")
+            for name, values in (entry.get("params") or {}).items():
+                out[(stage, f"params:{name}")] = values
+        return out
+
+    old, cur = entries(committed_lock), entries(new_lock)
+    changed: dict[str, list[str]] = {}
+    for stage, dep in sorted(old.keys() | cur.keys()):
+        if old.get((stage, dep)) != cur.get((stage, dep)):
+            changed.setdefault(dep, []).append(stage)
+    return dict(sorted(changed.items()))
+
+
 class Outside(NamedTuple):
     """A test-split mean beyond ``k`` seed standard deviations of its committed value."""
 

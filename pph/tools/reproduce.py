@@ -25,6 +25,7 @@ import yaml
 from pipeline.errors import UserError
 from pipeline.report.reproduce import (
     Moved,
+    changed_dependencies,
     moved_figures,
     moved_outputs,
     outside_tolerance,
@@ -118,9 +119,22 @@ def _exact(rev: str) -> int:
             f"{LOCK} match {rev}"
         )
         return 0
-    print(f"NOT reproduced: {len(moved)} figures or outputs differ from {rev}")
+    deps = changed_dependencies(committed_lock, yaml.safe_load(new_text) or {})
+    if moved:
+        print(f"NOT reproduced: {len(moved)} figures or outputs differ from {rev}")
+    elif deps:
+        print(
+            f"NOT reproduced: every figure and output hash matches {rev}, but {LOCK} records "
+            f"other code or params: they changed after {rev}'s lock was made (commit the "
+            f"regenerated {LOCK})"
+        )
+    else:
+        print(f"NOT reproduced: every figure and output hash matches {rev}, but files differ")
     for m in moved:
         print(f"  {m.describe()}")
+    for dep, stages in deps.items():
+        few = ", ".join(stages[:3]) + (f" and {len(stages) - 3} more" if len(stages) > 3 else "")
+        print(f"  {LOCK} dependency {dep}: changed for {len(stages)} stage(s) ({few})")
     if diff.stdout.strip():
         print(f"git diff --stat {rev} -- {LOCK} reports:\n{diff.stdout.rstrip()}")
     metrics = subprocess.run(
