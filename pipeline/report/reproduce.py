@@ -73,22 +73,39 @@ def moved_figures(name: str, committed: Any, new: Any) -> list[Moved]:
     ]
 
 
-def lock_outputs(lock: Mapping[str, Any]) -> dict[str, str]:
-    """``{stage/path: md5}`` of every output in a parsed ``dvc.lock``."""
-    outs = {}
+def _recorded(lock: Mapping[str, Any], sections: tuple[str, ...]) -> dict[tuple[str, str], Any]:
+    """``{(stage, name): recorded value}`` of a parsed ``dvc.lock``: each ``outs`` / ``deps``
+    path's md5 and each ``params`` file's values (named ``params:<file>``)."""
+    recorded: dict[tuple[str, str], Any] = {}
     for stage, entry in (lock.get("stages") or {}).items():
-        for out in entry.get("outs") or []:
-            outs[f"{stage}/{out['path']}"] = str(out.get("md5"))
-    return outs
+        for section in sections:
+            if section == "params":
+                for name, values in (entry.get("params") or {}).items():
+                    recorded[(stage, f"params:{name}")] = values
+            else:
+                for item in entry.get(section) or []:
+                    recorded[(stage, str(item.get("path")))] = item.get("md5")
+    return recorded
+
+
+def _differing(
+    committed_lock: Mapping[str, Any], new_lock: Mapping[str, Any], sections: tuple[str, ...]
+) -> list[tuple[tuple[str, str], Any, Any]]:
+    """``((stage, name), committed, new)`` for every entry of ``sections`` that differs between
+    two locks or that one of them lacks (None there), sorted by stage and name."""
+    old, cur = _recorded(committed_lock, sections), _recorded(new_lock, sections)
+    return [
+        (key, old.get(key), cur.get(key))
+        for key in sorted(old.keys() | cur.keys())
+        if old.get(key) != cur.get(key)
+    ]
 
 
 def moved_outputs(committed_lock: Mapping[str, Any], new_lock: Mapping[str, Any]) -> list[Moved]:
     """Outputs whose hash differs between two ``dvc.lock`` files (or exist in one only)."""
-    old, cur = lock_outputs(committed_lock), lock_outputs(new_lock)
     return [
-        Moved(f"dvc.lock:{key}", old.get(key), cur.get(key))
-        for key in sorted(old.keys() | cur.keys())
-        if old.get(key) != cur.get(key)
+        Moved(f"dvc.lock:{stage}/{path}", old, new)
+        for (stage, path), old, new in _differing(committed_lock, new_lock, ("outs",))
     ]
 
 
@@ -98,21 +115,9 @@ def changed_dependencies(
     """``{dependency: [stages]}``: every dependency path (or ``params:<file>``) whose recorded
     hash or values differ between two ``dvc.lock`` files, or that one of them lacks, with the
     stages that record it so (the code or params changed after the committed lock was made)."""
-
-    def entries(lock: Mapping[str, Any]) -> dict[tuple[str, str], Any]:
-        out: dict[tuple[str, str], Any] = {}
-        for stage, entry in (lock.get("stages") or {}).items():
-            for dep in entry.get("deps") or []:
-                out[(stage, str(dep.get("path")))] = dep.get("md5")
-            for name, values in (entry.get("params") or {}).items():
-                out[(stage, f"params:{name}")] = values
-        return out
-
-    old, cur = entries(committed_lock), entries(new_lock)
     changed: dict[str, list[str]] = {}
-    for stage, dep in sorted(old.keys() | cur.keys()):
-        if old.get((stage, dep)) != cur.get((stage, dep)):
-            changed.setdefault(dep, []).append(stage)
+    for (stage, dep), _, _ in _differing(committed_lock, new_lock, ("deps", "params")):
+        changed.setdefault(dep, []).append(stage)
     return dict(sorted(changed.items()))
 
 

@@ -108,7 +108,8 @@ def _exact(rev: str) -> int:
     new_text = _workspace(LOCK)
     if new_text is None:
         raise UserError(f"{LOCK}: missing in the workspace (run `dvc repro` first)")
-    moved: list[Moved] = moved_outputs(committed_lock, yaml.safe_load(new_text) or {})
+    new_lock = yaml.safe_load(new_text) or {}
+    moved: list[Moved] = moved_outputs(committed_lock, new_lock)
     files = _committed_outputs(committed_lock, _tracked(rev))
     for path in files:
         moved += _moved_text(path, _committed(rev, path), _workspace(path))
@@ -119,7 +120,7 @@ def _exact(rev: str) -> int:
             f"{LOCK} match {rev}"
         )
         return 0
-    deps = changed_dependencies(committed_lock, yaml.safe_load(new_text) or {})
+    deps = changed_dependencies(committed_lock, new_lock)
     if moved:
         print(f"NOT reproduced: {len(moved)} figures or outputs differ from {rev}")
     elif deps:
