@@ -27,17 +27,8 @@ from pipeline.runtime.numerics import (
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _cpu_flags() -> set[str]:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("flags"):
-                return set(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    return set()
-
-
-needs_avx2 = pytest.mark.skipif("avx2" not in _cpu_flags(), reason="CPU without AVX2")
+CPU_FLAGS = cpu_flags() or frozenset()
+needs_avx2 = pytest.mark.skipif("avx2" not in CPU_FLAGS, reason="CPU without AVX2")
 
 PROBE = """
 import json, os, sys
@@ -103,7 +94,7 @@ def test_stage_processes_run_avx2_kernels_whatever_the_shell_asks():
 def test_native_mode_keeps_the_machines_own_kernels():
     native, _ = _probe({MODE_VAR: "native"})
     assert native["env"]["ATEN_CPU_CAPABILITY"] is None
-    if "avx512f" in _cpu_flags() and "avx512bw" in _cpu_flags():
+    if "avx512f" in CPU_FLAGS and "avx512bw" in CPU_FLAGS:
         assert native["torch"] == "AVX512"
 
 

@@ -37,15 +37,19 @@ OPENCV_ABOVE_AVX2 = (
 
 
 def cpu_flags(cpuinfo: str | Path = "/proc/cpuinfo") -> frozenset[str] | None:
-    """The CPU's feature flags as Linux's ``/proc/cpuinfo`` lists them; None where it cannot
-    be read or lists none (another OS)."""
+    """The CPU's feature flags as Linux's ``/proc/cpuinfo`` lists them (the first processor's);
+    None where it cannot be read or lists none (another OS).
+
+    Reads up to the first ``flags`` line only: every stage process calls this at start-up, and
+    the kernel builds the file per processor as it is read (on a many-core machine the whole
+    file costs far more than its first block)."""
     try:
-        text = Path(cpuinfo).read_text()
+        with open(cpuinfo, encoding="utf-8", errors="replace") as lines:
+            for line in lines:
+                if line.startswith("flags"):
+                    return frozenset(line.split(":", 1)[1].split()) or None
     except OSError:
         return None
-    for line in text.splitlines():
-        if line.startswith("flags"):
-            return frozenset(line.split(":", 1)[1].split()) or None
     return None
 
 
