@@ -77,19 +77,24 @@ def test_the_no_grad_kernel_gives_torch_s_bytes_and_layout(monkeypatch, channels
     assert torch.equal(fused.view(torch.int32), ops.view(torch.int32))
 
 
-def test_the_kernel_s_result_does_not_depend_on_its_threads():
+# 32768 keeps every pattern (keep_threshold of a tiny p), -32767 only the lowest one
+@pytest.mark.parametrize("threshold", [1000, 32768, -32767])
+def test_the_kernel_s_result_does_not_depend_on_its_threads(threshold):
     from pipeline.nets.dropout_kernel import MIN_PER_THREAD, masked_scale
 
     rng = np.random.default_rng(0)
     n, copies = MIN_PER_THREAD + 17, 3
     x = rng.standard_normal(n).astype(np.float32)
+    x[:5] = [np.nan, np.inf, -np.inf, -0.0, -1.0]  # dropped ones give +0, as torch.where
     bits = rng.integers(-(2**15), 2**15, copies * n).astype(np.int16)
+    bits[:3] = [-(2**15), 2**15 - 1, threshold if threshold < 2**15 else 0]
     outs = []
     for threads in (1, 2, 3):
         out = np.full(copies * n, np.nan, np.float32)
-        masked_scale(bits, x, out, 1000, np.float32(1.25), threads)
+        masked_scale(bits, x, out, threshold, np.float32(1.25), threads)
         outs.append(out)
-    expected = np.where(bits < 1000, np.tile(x, copies) * np.float32(1.25), np.float32(0))
+    # the slow reference: numpy's compare and select over the copies
+    expected = np.where(bits < threshold, np.tile(x, copies) * np.float32(1.25), np.float32(0))
     for out in outs:
         assert np.array_equal(out.view(np.int32), expected.view(np.int32))
 

@@ -28,10 +28,14 @@ def _kernel(
 ) -> None:
     n = x.size
     zero = np.float32(0.0)
+    xs = x[lo:hi]
     for c in range(bits.size // n):
-        base = c * n
-        for i in range(lo, hi):
-            out[base + i] = x[i] * scale if bits[base + i] < threshold else zero
+        # slices indexed from 0 by a range: numba drops its negative-index wrap-around and
+        # LLVM vectorises the loop (about 10x faster than indexing the flat arrays directly)
+        b = bits[c * n + lo : c * n + hi]
+        o = out[c * n + lo : c * n + hi]
+        for i in range(hi - lo):
+            o[i] = xs[i] * scale if b[i] < threshold else zero
 
 
 @functools.cache
