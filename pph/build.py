@@ -11,7 +11,7 @@ from pipeline.hulls import HullSet
 from pipeline.nets import ModelArgs
 from pipeline.train.engine import TrainArgs
 from pipeline.train.losses import LossWeights
-from pph.config import Config, TrainSection, as_dict
+from pph.config import Config, ConfigError, TrainSection, as_dict
 
 
 def uses_segmentation(cfg: Config) -> bool:
@@ -27,14 +27,26 @@ def _same_named(cls: type, section: Any) -> dict[str, Any]:
 
 def build_model_args(cfg: Config, hulls: HullSet) -> ModelArgs:
     """``model`` (every key is a :class:`ModelArgs` field of the same name) plus the fields the
-    data fixes: keypoint and class counts, image size and the segmentation branch."""
-    return ModelArgs(
-        num_keypoints=hulls.num_keypoints,
-        num_seg_classes=hulls.num_classes,
-        image_size=cfg.data.image_size,
-        with_segmentation=uses_segmentation(cfg),
-        **as_dict(cfg.model),
-    )
+    data fixes: keypoint and class counts, image size and the segmentation branch.
+
+    A value :class:`ModelArgs` refuses stops as a :class:`ConfigError` naming the params key
+    (``model.d_model = 97: expected even and divisible by n_heads = 4``)."""
+    try:
+        return ModelArgs(
+            num_keypoints=hulls.num_keypoints,
+            num_seg_classes=hulls.num_classes,
+            image_size=cfg.data.image_size,
+            with_segmentation=uses_segmentation(cfg),
+            **as_dict(cfg.model),
+        )
+    except ValueError as exc:
+        text = str(exc).removeprefix("ModelArgs.")
+        field = text.split(" ", 1)[0]
+        if field in as_dict(cfg.model):
+            raise ConfigError(f"model.{text}") from None
+        if field == "image_size":
+            raise ConfigError(f"data.{text}") from None
+        raise ConfigError(f"data.hulls {cfg.data.hulls}: {exc}") from None  # counts it fixes
 
 
 def build_loss_weights(train: TrainSection) -> LossWeights:

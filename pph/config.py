@@ -2,7 +2,8 @@
 
 This is the only module that reads ``params.yaml``, the only source of default values: the
 section dataclasses carry types, no defaults, so the file must hold every key. Unknown, missing
-and wrongly typed keys stop with one line naming the file and the dotted key. Stage commands
+and wrongly typed keys, and values outside a key's range (:data:`BOUNDS`), stop with one line
+naming the file and the dotted key. Stage commands
 take ``--params FILE`` and repeatable ``--set section.key=value`` overrides (values parsed as
 YAML scalars/lists, so ``--set train.epochs=3`` is an int and ``--set data.categories=[car,chair]``
 a list).
@@ -15,6 +16,7 @@ Profiles: ``params.yaml`` is the ``default`` profile. ``profiles/<name>.yaml`` h
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass
@@ -212,6 +214,99 @@ class Config:
 
 
 # ---------------------------------------------------------------------------------------------
+# Value ranges
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Bound:
+    """The values a numeric key may take: at least ``low`` and at most ``high`` (None: no
+    limit), each limit excluded when ``open_low`` / ``open_high``, and a multiple of ``step``;
+    ``noun`` names the kind of value in the error ("a level"), ``why`` says where it comes from.
+    """
+
+    low: float | None = None
+    high: float | None = None
+    open_low: bool = False
+    open_high: bool = False
+    step: int | None = None
+    noun: str = ""
+    why: str = ""
+
+    def admits(self, value: float) -> bool:
+        if not math.isfinite(value):
+            return False
+        if self.low is not None and (value <= self.low if self.open_low else value < self.low):
+            return False
+        if self.high is not None and (value >= self.high if self.open_high else value > self.high):
+            return False
+        return self.step is None or value % self.step == 0
+
+    def describe(self, integer: bool) -> str:
+        """E.g. "an integer >= 1", "a level in (0, 1)", "a multiple of 16 in [16, 4096]"."""
+        noun = self.noun or (f"a multiple of {self.step}" if self.step else
+                             "an integer" if integer else "a number")
+        lo, hi = (None if v is None else f"{v:g}" for v in (self.low, self.high))
+        if lo is not None and hi is not None:
+            opening, closing = "([" [not self.open_low], ")]" [not self.open_high]
+            text = f"{noun} in {opening}{lo}, {hi}{closing}"
+        elif lo is not None:
+            text = f"{noun} {'>' if self.open_low else '>='} {lo}"
+        elif hi is not None:
+            text = f"{noun} {'<' if self.open_high else '<='} {hi}"
+        else:
+            text = noun
+        return f"{text} ({self.why})" if self.why else text
+
+
+_AT_LEAST_1 = Bound(1)
+_AT_LEAST_0 = Bound(0)
+
+# Keys whose type admits values that no stage can run with: refused when the file is read, so a
+# bad value stops before any stage starts (and before DVC runs the stages in front of its use).
+# The model section is checked where the stages build it (pph.build.build_model_args), by
+# pipeline.nets.ModelArgs; data.synth by pipeline.synth.SynthConfig (pph.data.synth_config).
+BOUNDS: dict[str, Bound] = {
+    "data.image_size": Bound(16, 4096, step=16, why="the backbone's stride, 16"),
+    "data.labeled_fraction": Bound(0, 1, open_low=True, noun="a value"),
+    "data.pascal3d.bbox_enlarge": Bound(0, open_low=True, noun="a factor"),
+    "train.epochs": _AT_LEAST_1,
+    "train.recursion_epochs": _AT_LEAST_1,
+    "train.steps_per_epoch": Bound(0, why="0: one pass over the samples"),
+    "train.batch_size": _AT_LEAST_1,
+    "train.unlabeled_fraction": Bound(0, 1, noun="a fraction"),
+    "train.lr": _AT_LEAST_0,
+    "train.recursion_lr": _AT_LEAST_0,
+    "train.weight_decay": _AT_LEAST_0,
+    "train.lr_decay_epochs": _AT_LEAST_0,
+    **{f"train.{w}": _AT_LEAST_0 for w in ("w_2d", "w_seg", "w_reproj", "w_canon", "w_unlabeled")},
+    "train.num_threads": _AT_LEAST_1,
+    "infer.n_dropout": Bound(2, why="the Welch test needs two passes or more"),
+    "infer.alpha": Bound(0, 1, open_low=True, open_high=True, noun="a level"),
+    "infer.alpha_decay": Bound(0, 1, open_low=True, noun="a factor"),
+    "infer.batch_size": _AT_LEAST_1,
+    "filter.occlusion_threshold": Bound(0, 1, noun="a fraction"),
+    "search.n_candidates": _AT_LEAST_1,
+    "search.sigma": _AT_LEAST_0,
+    "search.n_rounds": _AT_LEAST_1,
+    "search.online_every": _AT_LEAST_1,
+    "search.online_start_epoch": _AT_LEAST_0,
+    "evaluate.batch_size": _AT_LEAST_1,
+    "report.gallery_samples": _AT_LEAST_0,
+}
+
+
+def _check_bound(dotted: str, value: Any, tp: Any, source: str) -> None:
+    bound = BOUNDS.get(dotted)
+    if bound is None:
+        return
+    items = list(enumerate(value)) if isinstance(value, list) else [(None, value)]
+    for index, item in items:
+        if not bound.admits(item):
+            key = dotted if index is None else f"{dotted}[{index}]"
+            integer = int in (tp, *typing.get_args(tp))
+            raise ConfigError(f"{source}: {key}: expected {bound.describe(integer)}, got {item!r}")
+
+
+# ---------------------------------------------------------------------------------------------
 # Parsing
 # ---------------------------------------------------------------------------------------------
 def _type_name(tp: Any) -> str:
@@ -296,6 +391,7 @@ def _build(cls: type, values: dict, prefix: str, source: str) -> Any:
         if name not in values:
             raise ConfigError(f"{source}: missing key {dotted} (there are no built-in defaults)")
         kwargs[name] = _coerce(values[name], hints[name], dotted, source)
+        _check_bound(dotted, kwargs[name], hints[name], source)
     return cls(**kwargs)
 
 

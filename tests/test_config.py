@@ -174,3 +174,92 @@ def test_profile_runs_as_dvc_experiment():
 def test_unknown_profile():
     with pytest.raises(ConfigError, match="no such profile"):
         command_for("nope")
+
+
+# every bounded key, a value just outside its range and one just inside it
+OUT_AND_IN = {
+    "data.image_size": (50, 48),
+    "data.labeled_fraction": (0, 1),
+    "data.pascal3d.bbox_enlarge": (0, 0.5),
+    "train.epochs": (0, 1),
+    "train.recursion_epochs": (0, 1),
+    "train.steps_per_epoch": (-1, 0),
+    "train.batch_size": (0, 1),
+    "train.unlabeled_fraction": (1.01, 1),
+    "train.lr": (-1e-9, 0),
+    "train.recursion_lr": (-1e-9, 0),
+    "train.weight_decay": (-1e-9, 0),
+    "train.lr_decay_epochs": ("[3,-1]", "[0,3]"),
+    "train.w_2d": (-1, 0),
+    "train.w_seg": (-1, 0),
+    "train.w_reproj": (-1, 0),
+    "train.w_canon": (-1, 0),
+    "train.w_unlabeled": (-1, 0),
+    "train.num_threads": (0, 1),
+    "infer.n_dropout": (1, 2),
+    "infer.alpha": (1, 0.999),
+    "infer.alpha_decay": (0, 1),
+    "infer.batch_size": (0, 1),
+    "filter.occlusion_threshold": (-0.1, 0),
+    "search.n_candidates": (0, 1),
+    "search.sigma": (-0.01, 0),
+    "search.n_rounds": (0, 1),
+    "search.online_every": (0, 1),
+    "search.online_start_epoch": (-1, 0),
+    "evaluate.batch_size": (0, 1),
+    "report.gallery_samples": (-1, 0),
+}
+
+
+def test_every_bound_is_tested():
+    from pph.config import BOUNDS
+
+    assert set(OUT_AND_IN) == set(BOUNDS)
+
+
+@pytest.mark.parametrize("key", sorted(OUT_AND_IN))
+def test_a_value_out_of_range_stops_at_load_naming_file_key_and_range(key):
+    bad, good = OUT_AND_IN[key]
+    with pytest.raises(ConfigError) as exc:
+        load_config(PARAMS, [f"{key}={bad}"])
+    message = str(exc.value)
+    assert message.startswith(f"{PARAMS}: {key}") and "expected" in message
+    assert "\n" not in message
+    load_config(PARAMS, [f"{key}={good}"])  # the limit itself, where it is admitted
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("data.image_size=50",
+         "data.image_size: expected a multiple of 16 in [16, 4096] (the backbone's stride, 16), "
+         "got 50"),
+        ("infer.alpha=0", "infer.alpha: expected a level in (0, 1), got 0.0"),
+        ("data.labeled_fraction=1.5",
+         "data.labeled_fraction: expected a value in (0, 1], got 1.5"),
+        ("train.batch_size=0", "train.batch_size: expected an integer >= 1, got 0"),
+        ("train.lr=.nan", "train.lr: expected a number >= 0, got nan"),
+        ("search.sigma=.inf", "search.sigma: expected a number >= 0, got inf"),
+        ("train.lr_decay_epochs=[3,-1]",
+         "train.lr_decay_epochs[1]: expected an integer >= 0, got -1"),
+    ],
+)
+def test_range_errors_read_as_one_line(override, message):
+    with pytest.raises(ConfigError) as exc:
+        load_config(PARAMS, [override])
+    assert str(exc.value) == f"{PARAMS}: {message}"
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("model.d_model=97", "model.d_model = 97: expected even and divisible by n_heads = 4"),
+        ("model.seg_dropout=1.0", "model.seg_dropout = 1.0: expected a probability in [0, 1)"),
+        ("model.lifter_width=10", "model.lifter_width = 10: expected divisible by 4"),
+    ],
+)
+def test_model_values_the_network_refuses_name_the_params_key(override, message):
+    cfg = load_config(PARAMS, [override])  # ranges that depend on other keys: checked by ModelArgs
+    with pytest.raises(ConfigError) as exc:
+        build_model_args(cfg, build_hulls(cfg.data))
+    assert str(exc.value) == message

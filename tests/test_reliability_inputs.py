@@ -244,12 +244,22 @@ def test_prepare_refuses_to_replace_a_directory_holding_other_files(tiny, tmp_pa
 @pytest.mark.parametrize(("override", "needles"), [
     ("train.epoch=3", ("unknown key train.epoch", "known:", "epochs")),
     ("train.epochs=abc", ("train.epochs", "expected int", "got 'abc'")),
+    # values out of range stop as early, even in a stage that does not use them
+    ("train.batch_size=0", ("params.yaml: train.batch_size", "expected an integer >= 1", "got 0")),
+    ("data.image_size=50", ("data.image_size", "a multiple of 16 in [16, 4096]", "got 50")),
+    ("infer.n_dropout=1", ("infer.n_dropout", "expected an integer >= 2", "got 1")),
 ])
 def test_refuses_unknown_and_mistyped_overrides(tiny, tmp_path, override, needles):
     # every stage validates the whole configuration; prepare is the quickest to start
     res = tiny.run("prepare", "--out", "x", cwd=tmp_path, sets=(*tiny.sets, override))
     assert_refused(res, *needles)
     assert no_outputs(tmp_path, "x")
+
+
+def test_train_refuses_a_model_the_network_cannot_build(tiny, tmp_path):
+    res = run_train(tiny, tmp_path, prepared(tiny), sets=("model.d_model=97",))
+    assert_refused(res, "model.d_model = 97: expected even and divisible by n_heads")
+    assert no_outputs(tmp_path, "model.pt", "curve.csv")
 
 
 def test_refuses_an_unknown_key_in_a_params_file(tiny, tmp_path):
