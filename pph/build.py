@@ -8,7 +8,7 @@ from typing import Any
 import torch
 
 from pipeline.hulls import HullSet
-from pipeline.nets import ModelArgs
+from pipeline.nets import ModelArgs, ModelArgsError
 from pipeline.train.engine import TrainArgs
 from pipeline.train.losses import LossWeights
 from pph.config import Config, ConfigError, TrainSection, as_dict
@@ -39,13 +39,11 @@ def build_model_args(cfg: Config, hulls: HullSet) -> ModelArgs:
             with_segmentation=uses_segmentation(cfg),
             **as_dict(cfg.model),
         )
-    except ValueError as exc:
-        text = str(exc).removeprefix("ModelArgs.")
-        field = text.split(" ", 1)[0]
-        if field in as_dict(cfg.model):
-            raise ConfigError(f"model.{text}") from None
-        if field == "image_size":
-            raise ConfigError(f"data.{text}") from None
+    except ModelArgsError as exc:
+        if exc.field in {f.name for f in dataclasses.fields(cfg.model)}:
+            raise ConfigError(exc.describe(f"model.{exc.field}")) from None
+        if exc.field == "image_size":
+            raise ConfigError(exc.describe("data.image_size")) from None
         raise ConfigError(f"data.hulls {cfg.data.hulls}: {exc}") from None  # counts it fixes
 
 
@@ -84,4 +82,4 @@ def set_threads(cfg: Config) -> None:
     """A fixed thread count: with the seed, it makes CPU results reproducible on one machine
     (checked by the forced-rerun test). ``torch.use_deterministic_algorithms`` is not needed on
     CPU and costs seconds of imports per stage."""
-    torch.set_num_threads(max(1, cfg.train.num_threads))
+    torch.set_num_threads(cfg.train.num_threads)

@@ -3,10 +3,9 @@
 This is the only module that reads ``params.yaml``, the only source of default values: the
 section dataclasses carry types, no defaults, so the file must hold every key. Unknown, missing
 and wrongly typed keys, and values outside a key's range (:data:`BOUNDS`), stop with one line
-naming the file and the dotted key. Stage commands
-take ``--params FILE`` and repeatable ``--set section.key=value`` overrides (values parsed as
-YAML scalars/lists, so ``--set train.epochs=3`` is an int and ``--set data.categories=[car,chair]``
-a list).
+naming the file and the dotted key. Stage commands take ``--params FILE`` and repeatable
+``--set section.key=value`` overrides (values parsed as YAML scalars/lists, so
+``--set train.epochs=3`` is an int and ``--set data.categories=[car,chair]`` a list).
 
 Profiles: ``params.yaml`` is the ``default`` profile. ``profiles/<name>.yaml`` holds an overlay
 (a nested mapping of the keys that differ); :func:`profile_overrides` turns it into dotted
@@ -218,12 +217,12 @@ class Config:
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Bound:
-    """The values a numeric key may take: at least ``low`` and at most ``high`` (None: no
+    """The values a numeric key may take: at least ``low`` and at most ``high`` (None: no upper
     limit), each limit excluded when ``open_low`` / ``open_high``, and a multiple of ``step``;
     ``noun`` names the kind of value in the error ("a level"), ``why`` says where it comes from.
     """
 
-    low: float | None = None
+    low: float
     high: float | None = None
     open_low: bool = False
     open_high: bool = False
@@ -234,7 +233,7 @@ class Bound:
     def admits(self, value: float) -> bool:
         if not math.isfinite(value):
             return False
-        if self.low is not None and (value <= self.low if self.open_low else value < self.low):
+        if value <= self.low if self.open_low else value < self.low:
             return False
         if self.high is not None and (value >= self.high if self.open_high else value > self.high):
             return False
@@ -244,16 +243,11 @@ class Bound:
         """E.g. "an integer >= 1", "a level in (0, 1)", "a multiple of 16 in [16, 4096]"."""
         noun = self.noun or (f"a multiple of {self.step}" if self.step else
                              "an integer" if integer else "a number")
-        lo, hi = (None if v is None else f"{v:g}" for v in (self.low, self.high))
-        if lo is not None and hi is not None:
-            opening, closing = "([" [not self.open_low], ")]" [not self.open_high]
-            text = f"{noun} in {opening}{lo}, {hi}{closing}"
-        elif lo is not None:
-            text = f"{noun} {'>' if self.open_low else '>='} {lo}"
-        elif hi is not None:
-            text = f"{noun} {'<' if self.open_high else '<='} {hi}"
+        if self.high is None:
+            text = f"{noun} {'>' if self.open_low else '>='} {self.low:g}"
         else:
-            text = noun
+            opening, closing = "([" [not self.open_low], ")]" [not self.open_high]
+            text = f"{noun} in {opening}{self.low:g}, {self.high:g}{closing}"
         return f"{text} ({self.why})" if self.why else text
 
 

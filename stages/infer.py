@@ -36,10 +36,8 @@ def infer_alpha(cfg: Config, recursion: str) -> float:
     if recursion not in names[1:]:
         raise ConfigError(f"params.yaml: recursions: no recursion {recursion!r} to pseudo-label "
                           f"for (known: {', '.join(names[1:]) or 'none'})")
-    try:
-        return recursion_alpha(cfg.infer.alpha, cfg.infer.alpha_decay, names.index(recursion))
-    except ValueError as exc:
-        raise ConfigError(f"params.yaml: {exc}") from None
+    # infer.alpha and infer.alpha_decay are refused out of range when the params are read
+    return recursion_alpha(cfg.infer.alpha, cfg.infer.alpha_decay, names.index(recursion))
 
 
 @opt.stage_command(recursion="r1", shards=True)

@@ -13,7 +13,7 @@ Package-wide conventions:
 
 from pipeline.nets.backbone import Backbone, build_backbone
 from pipeline.nets.lifter import C3DPOLifter, LifterOutputs
-from pipeline.nets.model import ModelArgs, PPHNet, PPHOutputs, build_model
+from pipeline.nets.model import ModelArgs, ModelArgsError, PPHNet, PPHOutputs, build_model
 from pipeline.nets.segmentation import SegmentationDecoder
 from pipeline.nets.transformer import KeypointTransformer, TransformerOutputs
 
@@ -23,6 +23,7 @@ __all__ = [
     "KeypointTransformer",
     "LifterOutputs",
     "ModelArgs",
+    "ModelArgsError",
     "PPHNet",
     "PPHOutputs",
     "SegmentationDecoder",

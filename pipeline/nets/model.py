@@ -39,6 +39,18 @@ IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
+class ModelArgsError(ValueError):
+    """A :class:`ModelArgs` field outside what the network can be built with."""
+
+    def __init__(self, field: str, value: object, expected: str):
+        self.field, self.value, self.expected = field, value, expected
+        super().__init__(f"ModelArgs.{self.describe()}")
+
+    def describe(self, key: str | None = None) -> str:
+        """``<key> = <value>: expected <what>`` (``key`` defaults to the field's name)."""
+        return f"{key or self.field} = {self.value!r}: expected {self.expected}"
+
+
 @dataclass(frozen=True)
 class ModelArgs:
     """Hyper-parameters of :class:`PPHNet` (paper values in brackets).
@@ -99,7 +111,7 @@ class ModelArgs:
 
     def __post_init__(self) -> None:
         def fail(field: str, expected: str) -> None:
-            raise ValueError(f"ModelArgs.{field} = {getattr(self, field)!r}: expected {expected}")
+            raise ModelArgsError(field, getattr(self, field), expected)
 
         for field in (
             "num_keypoints",
