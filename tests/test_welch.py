@@ -153,10 +153,14 @@ def test_input_errors():
 
 
 def _spread_ok(x):
-    """Constant, or a spread well above rounding noise whose variance's square does not
-    underflow in scipy's Welch-Satterthwaite df (spread > 1e-70; where scipy is reliable)."""
+    """Constant with a variance numpy computes as 0, or a spread well above rounding noise whose
+    variance's square does not underflow in scipy's Welch-Satterthwaite df (spread > 1e-70;
+    where scipy is reliable). A constant sample whose mean rounds (five copies of 6.19e16: the
+    mean is 8 off) gets a variance of 80 from scipy, and a t several times too small."""
     lo, hi = x.min(), x.max()
-    return lo == hi or ((hi - lo) > 1e-6 * max(abs(lo), abs(hi)) and hi - lo > 1e-70)
+    if lo == hi:
+        return np.var(x, ddof=1) == 0
+    return (hi - lo) > 1e-6 * max(abs(lo), abs(hi)) and hi - lo > 1e-70
 
 
 sample = hnp.arrays(np.float64, st.integers(2, 8),
@@ -166,6 +170,7 @@ sample = hnp.arrays(np.float64, st.integers(2, 8),
 @settings(max_examples=150, deadline=None)
 @given(sample, sample)
 @example(np.array([1.0, 1.0]), np.array([2.22507386e-313, 0.0]))  # t overflows: inf, p = 0
+@example(np.full(5, 6.191088506196436e16), np.array([0.0, 1.0]))  # scipy's mean rounds (above)
 def test_property_matches_scipy_where_defined(a, b):
     t, p = welch_t_test(a, b)
     assert 0.0 <= p <= 1.0
