@@ -58,14 +58,21 @@ from pipeline.train.engine import image_tensor
 
 __all__ = [
     "IMAGE_SUFFIXES",
+    "MAX_CROP_RATIO",
     "PPHPredictor",
     "PredictionResult",
+    "check_options",
     "load_model",
     "read_image",
     "window_for",
 ]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
+
+#: The longest crop a box may ask for, in multiples of the image's longer side: the crop is
+#: zero padded at full source resolution before it is resized, and a box that much larger than
+#: its image cannot be around an object in it.
+MAX_CROP_RATIO = 4
 
 
 def read_image(path: str | Path) -> np.ndarray:
@@ -89,8 +96,24 @@ def read_image(path: str | Path) -> np.ndarray:
     finally:
         cv2.utils.logging.setLogLevel(level)
     if img is None or img.size == 0:
-        raise DataError(f"{path}: not a readable image (corrupt or not an image file)")
+        raise DataError(f"{path}: {_undecodable(raw)}")
     return np.ascontiguousarray(img[..., ::-1])
+
+
+def _undecodable(raw: np.ndarray) -> str:
+    """Why OpenCV's 8-bit colour decoding gave nothing: pixels of a type it does not convert
+    (a float TIFF), or not an image at all."""
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    try:
+        img = cv2.imdecode(raw, cv2.IMREAD_UNCHANGED) if raw.size else None
+    except cv2.error:
+        img = None
+    finally:
+        cv2.utils.logging.setLogLevel(level)
+    if img is not None and img.size and img.dtype not in (np.uint8, np.uint16):
+        return f"{img.dtype} pixels are not supported; expected an 8- or 16-bit image"
+    return "not a readable image (corrupt or not an image file)"
 
 
 def as_rgb(img: np.ndarray, where: str = "image") -> np.ndarray:
@@ -113,14 +136,46 @@ def window_for(
     shape: tuple[int, ...], size: int, box: Sequence[float] | None, enlarge: float
 ) -> CropWindow:
     """The crop window of an image of ``shape (H, W, ...)``; ``box`` is ``(x0, y0, x1, y1)``
-    in source pixels (None: the whole image, no enlargement)."""
+    in source pixels (None: the whole image, no enlargement).
+
+    Raises :class:`UserError` for a box that is empty, not finite, outside the image, or whose
+    crop would be longer than :data:`MAX_CROP_RATIO` times the image's longer side.
+    """
     h, w = shape[:2]
     if box is None:
         return crop_window(np.array([0.0, 0.0, w, h]), 1.0, size)
     x0, y0, x1, y1 = (float(v) for v in box)
     if not (x1 > x0 and y1 > y0) or not all(math.isfinite(v) for v in (x0, y0, x1, y1)):
         raise UserError(f"bbox: expected x0,y0,x1,y1 with x1 > x0 and y1 > y0, got {list(box)}")
-    return crop_window(np.array([x0, y0, x1 - x0, y1 - y0]), enlarge, size)
+    if x1 <= 0 or y1 <= 0 or x0 >= w or y0 >= h:
+        raise UserError(
+            f"bbox: {[x0, y0, x1, y1]} lies outside the {w} x {h} image; expected a box that "
+            "overlaps it"
+        )
+    window = crop_window(np.array([x0, y0, x1 - x0, y1 - y0]), enlarge, size)
+    if window.side > MAX_CROP_RATIO * max(h, w):
+        raise UserError(
+            f"bbox: {[x0, y0, x1, y1]} with enlarge {enlarge} asks for a crop of side "
+            f"{window.side} px; expected at most {MAX_CROP_RATIO}x the {w} x {h} image's "
+            "longer side"
+        )
+    return window
+
+
+def check_options(
+    *, mc: int = 0, alpha: float = 0.05, enlarge: float | None = None, prefix: str = ""
+) -> None:
+    """Raise :class:`UserError` naming the option (``prefix`` + name) for an MC pass count,
+    test level or crop enlargement that no prediction can use."""
+    if mc != 0 and mc < 2:
+        raise UserError(
+            f"{prefix}mc: expected 0 (off) or at least 2 passes (the Welch test compares "
+            f"two or more), got {mc}"
+        )
+    if not 0 < alpha < 1:
+        raise UserError(f"{prefix}alpha: expected a level in (0, 1), got {alpha}")
+    if enlarge is not None and not (math.isfinite(enlarge) and enlarge > 0):
+        raise UserError(f"{prefix}enlarge: expected a finite factor > 0, got {enlarge}")
 
 
 def segmentation_to_source(
@@ -203,6 +258,7 @@ class PPHPredictor:
     ) -> tuple[np.ndarray, list[CropWindow]]:
         """Crop and resize: ``(N, S, S, 3)`` uint8 network inputs and their windows."""
         enlarge = self.bbox_enlarge if enlarge is None else enlarge
+        check_options(enlarge=enlarge)
         if boxes is not None and len(boxes) != len(images):
             raise UserError(f"boxes: {len(boxes)} boxes for {len(images)} images")
         s = self.image_size
@@ -239,7 +295,12 @@ class PPHPredictor:
             enlarge: crop side / longer box side (default: the checkpoint's bbox_enlarge).
             mc: MC-dropout passes (0: none) for ``certain`` / ``p_value``.
             alpha: the Welch test's significance level.
+
+        Raises :class:`UserError` (one line naming the argument) for a category outside the
+        hull set, a bad box, ``mc`` of 1 or below 0, ``alpha`` outside (0, 1) or an
+        ``enlarge`` that is not a finite positive factor.
         """
+        check_options(mc=mc, alpha=alpha, enlarge=enlarge)
         n = len(images)
         if isinstance(categories, str):
             categories = [categories] * n

@@ -13,6 +13,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from pipeline.data.prepared import load_prepared
+from pipeline.errors import DataError, UserError
 from pipeline.eval.run import evaluate_model
 from pipeline.ops.coords import points3d_to_pixels, to_pixels
 from pipeline.predict import PredictionResult, load_model, read_image, window_for
@@ -229,6 +230,84 @@ def test_cli_skip_and_stop(tiny, tmp_path):
     bad_cat = _cli(pipe, tmp_path, str(src / "a.png"), "--category", "nope", "--out", str(out))
     assert bad_cat.returncode == 2 and "nope" in bad_cat.stderr
     assert "Traceback" not in bad_cat.stderr
+
+
+BAD_OPTIONS = [
+    ({"mc": 1}, "mc: expected 0 (off) or at least 2 passes (the Welch test compares two or "
+     "more), got 1"),
+    ({"mc": -3}, "mc: expected 0 (off) or at least 2 passes (the Welch test compares two or "
+     "more), got -3"),
+    ({"mc": 2, "alpha": 0.0}, "alpha: expected a level in (0, 1), got 0.0"),
+    ({"mc": 2, "alpha": 1.5}, "alpha: expected a level in (0, 1), got 1.5"),
+    ({"alpha": float("nan")}, "alpha: expected a level in (0, 1), got nan"),
+    ({"enlarge": 0.0}, "enlarge: expected a finite factor > 0, got 0.0"),
+    ({"enlarge": float("inf")}, "enlarge: expected a finite factor > 0, got inf"),
+    ({"boxes": [(-100, -100, -50, -50)]},
+     "bbox: [-100.0, -100.0, -50.0, -50.0] lies outside the 32 x 32 image; expected a box "
+     "that overlaps it"),
+    ({"boxes": [(32, 0, 40, 8)]},
+     "bbox: [32.0, 0.0, 40.0, 8.0] lies outside the 32 x 32 image; expected a box that "
+     "overlaps it"),
+    ({"boxes": [(0, 0, 1e9, 1e9)]},
+     "bbox: [0.0, 0.0, 1000000000.0, 1000000000.0] with enlarge 1.1 asks for a crop of side "
+     "1100000000 px; expected at most 4x the 32 x 32 image's longer side"),
+]
+
+
+@pytest.mark.parametrize(("kwargs", "message"), BAD_OPTIONS)
+def test_predict_refuses_options_no_prediction_can_use(tiny, kwargs, message):
+    """One line naming the argument, before any crop is made (a box of 1e9 px used to be
+    zero padded at full size: 3 EiB)."""
+    _, model, data, _ = tiny
+    with pytest.raises(UserError) as err:
+        model.predict([data.images[0]], data.categories[0], **kwargs)
+    assert str(err.value) == message
+
+
+def test_predict_takes_the_limits_of_its_options(tiny):
+    """The edges the checks allow: two MC passes, a level near 0 and 1, a box that only
+    touches the image, and a crop of exactly MAX_CROP_RATIO times the image."""
+    _, model, data, _ = tiny
+    img, cat = data.images[0], data.categories[0]
+    assert model.predict([img], cat, mc=2, alpha=1e-6).certain[0].shape == (32, 32)
+    assert model.predict([img], cat, mc=2, alpha=1 - 1e-6).certain[0].shape == (32, 32)
+    assert window_for(img.shape, 32, (31.5, 31.5, 40, 40), 1.0).side == 9
+    assert window_for(img.shape, 32, (0, 0, 128, 128), 1.0).side == 128
+
+
+def test_cli_refuses_bad_options_in_one_line(tiny, tmp_path):
+    pipe, _, data, _ = tiny
+    src = _write(tmp_path / "a.png", data.images[0])
+    out = tmp_path / "out"
+    cases = {
+        ("--mc", "1"): "error: --mc: expected 0 (off) or at least 2 passes (the Welch test "
+        "compares two or more), got 1",
+        ("--enlarge", "nan"): "error: --enlarge: expected a finite factor > 0, got nan",
+        ("--bbox", "0,0,1e9,1e9"): "error: bbox: [0.0, 0.0, 1000000000.0, 1000000000.0] with "
+        "enlarge 1.1 asks for a crop of side 1100000000 px; expected at most 4x the 32 x 32 "
+        "image's longer side",
+    }
+    for args, line in cases.items():
+        res = _cli(pipe, tmp_path, str(src), "--category", data.categories[0], "--out", str(out),
+                   *args)
+        assert res.returncode == 2, res.stderr
+        assert res.stderr.strip().splitlines() == [line]
+        assert not (out / "predictions.parquet").exists()
+
+
+def test_a_float_tiff_is_refused_by_its_pixel_type(tmp_path):
+    """OpenCV decodes float TIFFs only unchanged, so the 8-bit read fails: the message says
+    why, not that the file is corrupt."""
+    path = tmp_path / "f.tiff"
+    assert cv2.imwrite(str(path), np.random.default_rng(0).random((8, 8, 3)).astype(np.float32))
+    with pytest.raises(DataError) as err:
+        read_image(path)
+    assert str(err.value) == (
+        f"{path}: float32 pixels are not supported; expected an 8- or 16-bit image"
+    )
+    (tmp_path / "t.png").write_bytes(b"text")
+    with pytest.raises(DataError, match="not a readable image"):
+        read_image(tmp_path / "t.png")
 
 
 def test_mc_certainty(tiny):

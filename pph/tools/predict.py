@@ -87,15 +87,21 @@ def command(
     progress: Annotated[bool, typer.Option(help="progress bar")] = True,
 ) -> None:
     """Predict 2D/3D keypoints, visibility and planar segmentation of images."""
-    from pipeline.predict import figure, load_model, read_image, record, write_table_of
+    from pipeline.predict import (
+        check_options,
+        figure,
+        load_model,
+        read_image,
+        record,
+        write_table_of,
+    )
     from pipeline.report.figures import save_png
     from pipeline.runtime.atomic import write_text
 
     box = parse_bbox(bbox)
     if batch_size < 1:
         raise UserError(f"--batch-size: expected >= 1, got {batch_size}")
-    if mc < 0:
-        raise UserError(f"--mc: expected >= 0, got {mc}")
+    check_options(mc=mc, alpha=alpha, enlarge=enlarge, prefix="--")
     if device not in ("auto", "cpu", "cuda"):
         raise UserError(f"--device: expected cpu, cuda or auto, got {device!r}")
     if device != "cpu":
