@@ -13,6 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pyarrow as pa
 import pytest
@@ -269,6 +270,42 @@ def test_refuses_an_unknown_key_in_a_params_file(tiny, tmp_path):
     params.write_text(yaml.safe_dump(tree))
     res = tiny.run("prepare", "--out", "x", cwd=tmp_path, params=params)
     assert_refused(res, str(params), "unknown key data.sead", "known:")
+
+
+@pytest.mark.parametrize(("args", "line"), [
+    (("--per-category", "0"), "error: --per-category: expected >= 1, got 0"),
+    (("--per-category", "-1"), "error: --per-category: expected >= 1, got -1"),
+    (("--scale", "0"), "error: --scale: expected an integer in [1, 16], got 0"),
+    (("--scale", "100000"), "error: --scale: expected an integer in [1, 16], got 100000"),
+])
+def test_show_refuses_counts_and_scales_it_cannot_draw(tiny, tmp_path, args, line):
+    """--per-category 0 used to write an empty figure, -1 and --scale 0 or 100000 to end in a
+    numpy or OpenCV traceback (the last allocating 123 TB)."""
+    res = tiny.run("show", "--data", str(prepared(tiny)), "--out", "s.png", *args, cwd=tmp_path)
+    assert assert_refused(res) == line
+    assert no_outputs(tmp_path, "s.png")
+
+
+def test_show_gives_each_category_its_own_row(tiny, tmp_path):
+    """More samples asked for than a category has: the grid is as wide as the largest
+    category shown, one row per category (the next category no longer starts mid-row)."""
+    table, extra = read_table(prepared(tiny), "prepared", 1)
+    category = np.asarray(table.column("category").to_pylist())
+    first = category == category[0]
+    keep = np.flatnonzero(~first | (np.cumsum(first) <= 3))  # 3 of the first category, 8 of others
+    data = tmp_path / "uneven.parquet"
+    write_table(data, table.take(keep), "prepared", 1, extra)
+    counts = np.unique(category[keep], return_counts=True)[1]
+    assert counts.min() == 3 and counts.max() == 8
+    res = tiny.run("show", "--data", str(data), "--out", "s.png", "--per-category", "1000",
+                   "--scale", "1", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.startswith(f"wrote s.png ({len(keep)} samples)")
+    size, pad = 32, 2  # the tiny run's images, 2 px between tiles (report.figures.grid)
+    image = cv2.imread(str(tmp_path / "s.png"))
+    assert image.shape[:2] == (len(counts) * (size + pad) + pad, 2 * 8 * (size + pad) + pad)
+    short_row = image[pad : pad + size, pad + 6 * (size + pad) :]  # after its 3 samples' tiles
+    assert (short_row == 255).all()
 
 
 # ---------------------------------------------------------------------------------------------

@@ -9,6 +9,7 @@ import numpy as np
 import typer
 
 from pipeline.data.prepared import load_prepared
+from pipeline.errors import UserError
 from pipeline.report.figures import (
     class_palette,
     draw_keypoints,
@@ -19,6 +20,8 @@ from pipeline.report.figures import (
 )
 from pph.data import build_hulls
 from pph.options import ParamsOpt, SetOpt, config_from, user_errors
+
+MAX_SCALE = 16  # a 64 px sample becomes a 1024 px tile
 
 
 @user_errors
@@ -39,15 +42,24 @@ def command(
     """Each sample twice: image with keypoints (hollow = invisible) and hull polygons, and the
     segmentation overlaid. ``--images DIR`` also writes the plain images (e.g. to try
     ``pph predict`` on them)."""
+    if per_category < 1:
+        raise UserError(f"--per-category: expected >= 1, got {per_category}")
+    if not 1 <= scale <= MAX_SCALE:
+        raise UserError(f"--scale: expected an integer in [1, {MAX_SCALE}], got {scale}")
     cfg = config_from(params, set_)
     hulls = build_hulls(cfg.data)
     ds = load_prepared(data, hulls)
     palette = class_palette(hulls.num_classes)
+    rows = [
+        np.flatnonzero(ds.category_index == index)[:per_category]
+        for index in range(len(hulls.category_names))
+    ]
+    shown = max((len(r) for r in rows), default=0)  # one row per category, at most this wide
     tiles = []
-    for index, category in enumerate(hulls.category_names):
+    for category, row in zip(hulls.category_names, rows, strict=True):
         local = hulls.keypoint_slice(category)
         planes = hulls[category].local_planes()
-        for n, i in enumerate(np.flatnonzero(ds.category_index == index)[:per_category]):
+        for n, i in enumerate(row):
             kp, defined = ds.keypoints_2d[i, local], ds.defined[i, local]
             visible = ds.visibility[i, local]
             with_hulls = draw_keypoints(ds.images[i], kp, defined, scale, planes, hollow=~visible)
@@ -58,7 +70,9 @@ def command(
             ]
             if images is not None:
                 save_png(images / f"{category}-{n}.png", ds.images[i])
-    save_png(out, grid(tiles, columns=2 * per_category))
-    typer.echo(
-        f"wrote {out} ({len(tiles) // 2} samples)" + (f", images in {images}" if images else "")
-    )
+        if len(row) and len(row) < shown:  # blank tiles keep the next category on its own row
+            blank = np.full_like(tiles[-1], 255)
+            tiles += [blank] * (2 * (shown - len(row)))
+    n_samples = sum(len(r) for r in rows)
+    save_png(out, grid(tiles, columns=2 * max(shown, 1)))
+    typer.echo(f"wrote {out} ({n_samples} samples)" + (f", images in {images}" if images else ""))
