@@ -45,14 +45,25 @@ def main() -> None:
     """Stage commands take --params FILE and repeatable --set section.key=value."""
 
 
+def short_help(doc: str | None) -> str | None:
+    """A command's line in ``pph --help``: its docstring's first paragraph on one line (the
+    listing keeps the docstring's line breaks otherwise), double backticks made single."""
+    if not doc:
+        return None
+    first = doc.strip().split("\n\n", 1)[0]
+    return " ".join(first.split()).replace("``", "`")
+
+
 def _register(names: list[str]) -> None:
     """Each module exposes ``command`` (a single command) or ``app`` (a group)."""
     for name in names:
         module = importlib.import_module(COMMANDS[name])
         if hasattr(module, "app"):
+            for info in module.app.registered_commands:  # the group's own listing, likewise
+                info.short_help = info.short_help or short_help(info.callback.__doc__)
             app.add_typer(module.app, name=name)
         else:
-            app.command(name)(module.command)
+            app.command(name, short_help=short_help(module.command.__doc__))(module.command)
 
 
 _wanted = next((a for a in sys.argv[1:] if not a.startswith("-")), None)
