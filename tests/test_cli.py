@@ -21,35 +21,29 @@ def test_short_help_is_the_first_paragraph_on_one_line():
     assert short_help(None) is None and short_help("") is None
 
 
-def test_the_command_listing_wraps_each_summary_as_one_paragraph():
-    """With room for it, a summary that its docstring breaks over three lines (evaluate's)
-    comes out on one line of the listing."""
-    env = {**os.environ, "COLUMNS": "250", "TERM": "dumb"}
+def _help_lines(*command: str) -> list[str]:
+    """``pph COMMAND... --help`` on a 250-column terminal, line by line."""
     res = subprocess.run(
-        [sys.executable, "-m", "pph", "--help"],
+        [sys.executable, "-m", "pph", *command, "--help"],
         cwd=ROOT,
-        env=env,
+        env={**os.environ, "COLUMNS": "250", "TERM": "dumb"},
         capture_output=True,
         text=True,
         timeout=120,
     )
     assert res.returncode == 0, res.stderr
-    rows = [line for line in res.stdout.splitlines() if line.strip(" │").split(" ")[0] in COMMANDS]
+    return res.stdout.splitlines()
+
+
+def test_the_command_listing_wraps_each_summary_as_one_paragraph():
+    """With room for it, a summary that its docstring breaks over three lines (evaluate's)
+    comes out on one line of the listing."""
+    rows = [line for line in _help_lines() if line.strip(" │").split(" ")[0] in COMMANDS]
     assert {line.strip(" │").split(" ")[0] for line in rows} == set(COMMANDS)
     evaluate = next(line for line in rows if line.strip(" │").startswith("evaluate"))
     assert "overall and per category) and `predictions.parquet`." in evaluate
 
 
 def test_a_group_lists_its_commands_the_same_way():
-    env = {**os.environ, "COLUMNS": "250", "TERM": "dumb"}
-    res = subprocess.run(
-        [sys.executable, "-m", "pph", "benchmark", "--help"],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert res.returncode == 0, res.stderr
-    curve = next(line for line in res.stdout.splitlines() if line.strip(" │").startswith("curve"))
+    curve = next(line for line in _help_lines("benchmark") if line.strip(" │").startswith("curve"))
     assert "for the largest budget and evaluate it" in curve
