@@ -243,22 +243,30 @@ class Bound:
         """E.g. "an integer >= 1", "a level in (0, 1)", "a multiple of 16 in [16, 4096]"."""
         noun = self.noun or (f"a multiple of {self.step}" if self.step else
                              "an integer" if integer else "a number")
+        low = _number(self.low)
         if self.high is None:
-            text = f"{noun} {'>' if self.open_low else '>='} {self.low:g}"
+            text = f"{noun} {'>' if self.open_low else '>='} {low}"
         else:
             opening, closing = "([" [not self.open_low], ")]" [not self.open_high]
-            text = f"{noun} in {opening}{self.low:g}, {self.high:g}{closing}"
+            text = f"{noun} in {opening}{low}, {_number(self.high)}{closing}"
         return f"{text} ({self.why})" if self.why else text
+
+
+def _number(x: float) -> str:
+    """A limit as written: whole numbers in full (4294967295, not 4.29497e+09)."""
+    return str(int(x)) if float(x).is_integer() else f"{x:g}"
 
 
 _AT_LEAST_1 = Bound(1)
 _AT_LEAST_0 = Bound(0)
+_SEED = Bound(0, 2**32 - 1, why="numpy refuses negative seeds")
 
 # Keys whose type admits values that no stage can run with: refused when the file is read, so a
 # bad value stops before any stage starts (and before DVC runs the stages in front of its use).
 # The model section is checked where the stages build it (pph.build.build_model_args), by
 # pipeline.nets.ModelArgs; data.synth by pipeline.synth.SynthConfig (pph.data.synth_config).
 BOUNDS: dict[str, Bound] = {
+    "data.seed": _SEED,
     "data.image_size": Bound(16, 4096, step=16, why="the backbone's stride, 16"),
     "data.labeled_fraction": Bound(0, 1, open_low=True, noun="a value"),
     "data.pascal3d.bbox_enlarge": Bound(0, open_low=True, noun="a factor"),
@@ -272,20 +280,40 @@ BOUNDS: dict[str, Bound] = {
     "train.weight_decay": _AT_LEAST_0,
     "train.lr_decay_epochs": _AT_LEAST_0,
     **{f"train.{w}": _AT_LEAST_0 for w in ("w_2d", "w_seg", "w_reproj", "w_canon", "w_unlabeled")},
+    "train.seed": _SEED,
     "train.num_threads": _AT_LEAST_1,
     "infer.n_dropout": Bound(2, why="the Welch test needs two passes or more"),
     "infer.alpha": Bound(0, 1, open_low=True, open_high=True, noun="a level"),
     "infer.alpha_decay": Bound(0, 1, open_low=True, noun="a factor"),
     "infer.batch_size": _AT_LEAST_1,
+    "infer.seed": _SEED,
     "filter.occlusion_threshold": Bound(0, 1, noun="a fraction"),
     "search.n_candidates": _AT_LEAST_1,
     "search.sigma": _AT_LEAST_0,
     "search.n_rounds": _AT_LEAST_1,
+    "search.seed": _SEED,
     "search.online_every": _AT_LEAST_1,
     "search.online_start_epoch": _AT_LEAST_0,
     "evaluate.batch_size": _AT_LEAST_1,
     "report.gallery_samples": _AT_LEAST_0,
 }
+
+
+# List keys whose items must differ, with the noun of an item.
+DISTINCT = {"data.categories": "category"}
+
+
+def _check_distinct(dotted: str, value: Any, source: str) -> None:
+    noun = DISTINCT.get(dotted)
+    if noun is None or value is None:
+        return
+    seen = set()
+    for item in value:
+        if item in seen:
+            raise ConfigError(
+                f"{source}: {dotted}: {noun} {item!r} is listed twice; expected each once"
+            )
+        seen.add(item)
 
 
 def _check_bound(dotted: str, value: Any, tp: Any, source: str) -> None:
@@ -386,6 +414,7 @@ def _build(cls: type, values: dict, prefix: str, source: str) -> Any:
             raise ConfigError(f"{source}: missing key {dotted} (there are no built-in defaults)")
         kwargs[name] = _coerce(values[name], hints[name], dotted, source)
         _check_bound(dotted, kwargs[name], hints[name], source)
+        _check_distinct(dotted, kwargs[name], source)
     return cls(**kwargs)
 
 

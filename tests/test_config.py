@@ -178,6 +178,7 @@ def test_unknown_profile():
 
 # every bounded key, a value just outside its range and one just inside it
 OUT_AND_IN = {
+    "data.seed": (-1, 0),
     "data.image_size": (50, 48),
     "data.labeled_fraction": (0, 1),
     "data.pascal3d.bbox_enlarge": (0, 0.5),
@@ -195,15 +196,18 @@ OUT_AND_IN = {
     "train.w_reproj": (-1, 0),
     "train.w_canon": (-1, 0),
     "train.w_unlabeled": (-1, 0),
+    "train.seed": (2**32, 2**32 - 1),
     "train.num_threads": (0, 1),
     "infer.n_dropout": (1, 2),
     "infer.alpha": (1, 0.999),
     "infer.alpha_decay": (0, 1),
     "infer.batch_size": (0, 1),
+    "infer.seed": (-5, 0),
     "filter.occlusion_threshold": (-0.1, 0),
     "search.n_candidates": (0, 1),
     "search.sigma": (-0.01, 0),
     "search.n_rounds": (0, 1),
+    "search.seed": (-2, 0),
     "search.online_every": (0, 1),
     "search.online_start_epoch": (-1, 0),
     "evaluate.batch_size": (0, 1),
@@ -242,6 +246,11 @@ def test_a_value_out_of_range_stops_at_load_naming_file_key_and_range(key):
         ("search.sigma=.inf", "search.sigma: expected a number >= 0, got inf"),
         ("train.lr_decay_epochs=[3,-1]",
          "train.lr_decay_epochs[1]: expected an integer >= 0, got -1"),
+        ("data.seed=-1",  # numpy's SeedSequence traceback, from prepare, before
+         "data.seed: expected an integer in [0, 4294967295] (numpy refuses negative seeds), "
+         "got -1"),
+        ("data.categories=[car,chair,car]",  # silently the same as [car, chair] before
+         "data.categories: category 'car' is listed twice; expected each once"),
     ],
 )
 def test_range_errors_read_as_one_line(override, message):
