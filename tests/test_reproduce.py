@@ -155,6 +155,17 @@ def test_reproduce_fails_when_a_committed_metric_is_edited_by_hand(committed_rep
     assert res.returncode == 1 and "r1 test mpjpe: 15 -> 15.25" in res.stdout
 
 
+@pytest.mark.parametrize("tolerance", ["-1", "0", "nan", "inf"])
+def test_reproduce_refuses_a_tolerance_that_is_not_a_positive_number(committed_repo, tolerance):
+    """A negative tolerance used to end in the library's ValueError traceback."""
+    res = _reproduce(committed_repo, "--tolerance", tolerance)
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines() == [
+        "error: --tolerance: expected a finite number of standard deviations > 0, "
+        f"got {float(tolerance)}"
+    ]
+
+
 def test_reproduce_names_a_moved_output_hash_and_a_missing_file(committed_repo):
     lock = yaml.safe_load((committed_repo / "dvc.lock").read_text())
     lock["stages"]["evaluate_r0"]["outs"][0]["md5"] = "other"

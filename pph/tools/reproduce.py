@@ -14,6 +14,7 @@ Compares the workspace with git revision ``--rev`` (default ``HEAD``), after ``d
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -188,5 +189,9 @@ def command(
     ] = None,
 ) -> None:
     """Check that the workspace's results (after `dvc repro`) are the committed ones."""
+    if tolerance is not None and not (math.isfinite(tolerance) and tolerance > 0):
+        raise UserError(
+            f"--tolerance: expected a finite number of standard deviations > 0, got {tolerance}"
+        )
     code = _exact(rev) if tolerance is None else _tolerance(rev, tolerance)
     raise typer.Exit(code=code)
