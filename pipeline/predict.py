@@ -87,33 +87,27 @@ def read_image(path: str | Path) -> np.ndarray:
         raise DataError(f"{path}: file not found") from None
     except OSError as exc:
         raise DataError(f"{path}: cannot read ({exc.strerror or type(exc).__name__})") from None
-    level = cv2.utils.logging.getLogLevel()
-    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
-    try:  # IMREAD_COLOR: grey, RGBA and 16-bit files come out as 8-bit BGR
-        img = cv2.imdecode(raw, cv2.IMREAD_COLOR) if raw.size else None
-    except cv2.error:
-        img = None
-    finally:
-        cv2.utils.logging.setLogLevel(level)
-    if img is None or img.size == 0:
-        raise DataError(f"{path}: {_undecodable(raw)}")
+    img = _decode(raw, cv2.IMREAD_COLOR)  # grey, RGBA and 16-bit files come out as 8-bit BGR
+    if img is None:
+        unchanged = _decode(raw, cv2.IMREAD_UNCHANGED)  # decodes float TIFFs, which COLOR does not
+        why = "not a readable image (corrupt or not an image file)"
+        if unchanged is not None and unchanged.dtype not in (np.uint8, np.uint16):
+            why = f"{unchanged.dtype} pixels are not supported; expected an 8- or 16-bit image"
+        raise DataError(f"{path}: {why}")
     return np.ascontiguousarray(img[..., ::-1])
 
 
-def _undecodable(raw: np.ndarray) -> str:
-    """Why OpenCV's 8-bit colour decoding gave nothing: pixels of a type it does not convert
-    (a float TIFF), or not an image at all."""
+def _decode(raw: np.ndarray, flags: int) -> np.ndarray | None:
+    """``cv2.imdecode`` without its log lines; None for nothing decoded."""
     level = cv2.utils.logging.getLogLevel()
     cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
     try:
-        img = cv2.imdecode(raw, cv2.IMREAD_UNCHANGED) if raw.size else None
+        img = cv2.imdecode(raw, flags) if raw.size else None
     except cv2.error:
         img = None
     finally:
         cv2.utils.logging.setLogLevel(level)
-    if img is not None and img.size and img.dtype not in (np.uint8, np.uint16):
-        return f"{img.dtype} pixels are not supported; expected an 8- or 16-bit image"
-    return "not a readable image (corrupt or not an image file)"
+    return img if img is not None and img.size else None
 
 
 def as_rgb(img: np.ndarray, where: str = "image") -> np.ndarray:
@@ -300,7 +294,7 @@ class PPHPredictor:
         hull set, a bad box, ``mc`` of 1 or below 0, ``alpha`` outside (0, 1) or an
         ``enlarge`` that is not a finite positive factor.
         """
-        check_options(mc=mc, alpha=alpha, enlarge=enlarge)
+        check_options(mc=mc, alpha=alpha)  # enlarge: prepare() checks the one it uses
         n = len(images)
         if isinstance(categories, str):
             categories = [categories] * n
