@@ -18,6 +18,8 @@ import math
 from collections.abc import Iterator, Mapping
 from typing import Any, NamedTuple
 
+from pipeline.errors import UserError
+
 
 class Moved(NamedTuple):
     """One figure that differs: where (``file:key.key``), committed value, new value."""
@@ -149,6 +151,13 @@ def seed_sigmas(spread: Mapping[str, Any]) -> dict[str, dict[str, float]]:
     return out
 
 
+def check_tolerance(k: float, name: str = "tolerance") -> None:
+    """Raise :class:`UserError` naming ``name`` unless ``k`` is a finite number of standard
+    deviations > 0."""
+    if not (math.isfinite(k) and k > 0):
+        raise UserError(f"{name}: expected a finite number of standard deviations > 0, got {k}")
+
+
 def outside_tolerance(
     committed: Mapping[str, Mapping[str, Any]],
     new: Mapping[str, Mapping[str, Any]],
@@ -164,8 +173,7 @@ def outside_tolerance(
     Returns:
         the figures outside, and how many figures were compared.
     """
-    if not k > 0:
-        raise ValueError(f"tolerance must be > 0 standard deviations, got {k}")
+    check_tolerance(k)
     outside, compared = [], 0
     for rec in sorted(committed):
         if rec not in new:

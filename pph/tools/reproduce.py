@@ -14,7 +14,6 @@ Compares the workspace with git revision ``--rev`` (default ``HEAD``), after ``d
 from __future__ import annotations
 
 import json
-import math
 import subprocess
 import sys
 from pathlib import Path
@@ -27,6 +26,7 @@ from pipeline.errors import UserError
 from pipeline.report.reproduce import (
     Moved,
     changed_dependencies,
+    check_tolerance,
     moved_figures,
     moved_outputs,
     outside_tolerance,
@@ -189,9 +189,7 @@ def command(
     ] = None,
 ) -> None:
     """Check that the workspace's results (after `dvc repro`) are the committed ones."""
-    if tolerance is not None and not (math.isfinite(tolerance) and tolerance > 0):
-        raise UserError(
-            f"--tolerance: expected a finite number of standard deviations > 0, got {tolerance}"
-        )
+    if tolerance is not None:
+        check_tolerance(tolerance, "--tolerance")  # before any file is read
     code = _exact(rev) if tolerance is None else _tolerance(rev, tolerance)
     raise typer.Exit(code=code)
