@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import types
 import typing
 from dataclasses import dataclass
@@ -241,13 +242,14 @@ class Bound:
 
     def describe(self, integer: bool) -> str:
         """E.g. "an integer >= 1", "a level in (0, 1)", "a multiple of 16 in [16, 4096]"."""
-        noun = self.noun or (f"a multiple of {self.step}" if self.step else
-                             "an integer" if integer else "a number")
+        noun = self.noun or (
+            f"a multiple of {self.step}" if self.step else "an integer" if integer else "a number"
+        )
         low = _number(self.low)
         if self.high is None:
             text = f"{noun} {'>' if self.open_low else '>='} {low}"
         else:
-            opening, closing = "([" [not self.open_low], ")]" [not self.open_high]
+            opening, closing = "(["[not self.open_low], ")]"[not self.open_high]
             text = f"{noun} in {opening}{low}, {_number(self.high)}{closing}"
         return f"{text} ({self.why})" if self.why else text
 
@@ -303,20 +305,20 @@ BOUNDS: dict[str, Bound] = {
 DISTINCT = {"data.categories": "category"}
 
 
-def _check_distinct(dotted: str, value: Any, source: str) -> None:
+def _check_distinct(dotted: str, value: Any, source: _Origins) -> None:
     noun = DISTINCT.get(dotted)
-    if noun is None or value is None:
+    if noun is None:
         return
     seen = set()
     for item in value:
         if item in seen:
             raise ConfigError(
-                f"{source}: {dotted}: {noun} {item!r} is listed twice; expected each once"
+                f"{source(dotted)}: {dotted}: {noun} {item!r} is listed twice; expected each once"
             )
         seen.add(item)
 
 
-def _check_bound(dotted: str, value: Any, tp: Any, source: str) -> None:
+def _check_bound(dotted: str, value: Any, tp: Any, source: _Origins) -> None:
     bound = BOUNDS.get(dotted)
     if bound is None:
         return
@@ -325,7 +327,9 @@ def _check_bound(dotted: str, value: Any, tp: Any, source: str) -> None:
         if not bound.admits(item):
             key = dotted if index is None else f"{dotted}[{index}]"
             integer = int in (tp, *typing.get_args(tp))
-            raise ConfigError(f"{source}: {key}: expected {bound.describe(integer)}, got {item!r}")
+            raise ConfigError(
+                f"{source(key)}: {key}: expected {bound.describe(integer)}, got {item!r}"
+            )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -344,9 +348,32 @@ def _type_name(tp: Any) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
-def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
+class _Origins:
+    """Where each value of the params tree came from, for the messages: the params file, unless
+    a profile or a ``--set`` overrode the key or a section above it (the last one to do so)."""
+
+    def __init__(self, default: str) -> None:
+        self.default = default
+        self.keys: dict[str, str] = {}
+
+    def record(self, dotted: str, origin: str) -> None:
+        """``dotted`` (and everything below it) now comes from ``origin``."""
+        self.keys = {k: v for k, v in self.keys.items() if not k.startswith(f"{dotted}.")}
+        self.keys[dotted] = origin
+
+    def __call__(self, key: str) -> str:
+        """The origin of ``key`` (``section.key``, ``section.key[i]`` or ``section.key.k``)."""
+        parts = re.sub(r"\[\d+\]", "", key).split(".")
+        for n in range(len(parts), 0, -1):
+            origin = self.keys.get(".".join(parts[:n]))
+            if origin is not None:
+                return origin
+        return self.default
+
+
+def _coerce(value: Any, tp: Any, key: str, source: _Origins) -> Any:
     def fail() -> typing.NoReturn:
-        raise ConfigError(f"{source}: {key}: expected {_type_name(tp)}, got {value!r}")
+        raise ConfigError(f"{source(key)}: {key}: expected {_type_name(tp)}, got {value!r}")
 
     origin = typing.get_origin(tp)
     if dataclasses.is_dataclass(tp):
@@ -398,20 +425,22 @@ def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
     raise TypeError(f"unsupported config type {tp!r} for {key}")  # pragma: no cover
 
 
-def _build(cls: type, values: dict, prefix: str, source: str) -> Any:
+def _build(cls: type, values: dict, prefix: str, source: _Origins) -> Any:
     hints = typing.get_type_hints(cls)
     names = [f.name for f in dataclasses.fields(cls)]
     for key in values:
         if key not in names:
             dotted = f"{prefix}.{key}" if prefix else str(key)
             raise ConfigError(
-                f"{source}: unknown key {dotted} (known: {', '.join(sorted(names))})"
+                f"{source(dotted)}: unknown key {dotted} (known: {', '.join(sorted(names))})"
             )
     kwargs = {}
     for name in names:
         dotted = f"{prefix}.{name}" if prefix else name
         if name not in values:
-            raise ConfigError(f"{source}: missing key {dotted} (there are no built-in defaults)")
+            raise ConfigError(
+                f"{source(dotted)}: missing key {dotted} (there are no built-in defaults)"
+            )
         kwargs[name] = _coerce(values[name], hints[name], dotted, source)
         _check_bound(dotted, kwargs[name], hints[name], source)
         _check_distinct(dotted, kwargs[name], source)
@@ -453,8 +482,10 @@ def read_yaml(path: Path) -> dict:
         mark = exc.problem_mark
         line = f" line {mark.line + 1}" if mark is not None else ""
         tag = (exc.problem or "of an object").split()[-1]
-        raise ConfigError(f"{path}:{line} is not valid YAML for params: tag {tag} is not "
-                          "allowed (expected plain mappings, lists and scalars)") from None
+        raise ConfigError(
+            f"{path}:{line} is not valid YAML for params: tag {tag} is not "
+            "allowed (expected plain mappings, lists and scalars)"
+        ) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         line = f" line {mark.line + 1}" if mark is not None else ""
@@ -474,13 +505,18 @@ def load_config(
     """Read ``params``, apply a profile overlay (optional) and ``--set`` overrides, validate."""
     path = Path(params)
     tree = read_yaml(path)
+    origins = _Origins(str(path))
     if profile and profile != "default":
-        for key, value in profile_overrides(profile, path.parent / PROFILES_DIR):
-            _set_dotted(tree, key, value, str(path))
+        profile_dir = path.parent / PROFILES_DIR
+        overlay = str(profile_dir / f"{profile}.yaml")
+        for key, value in profile_overrides(profile, profile_dir):
+            _set_dotted(tree, key, value, overlay)
+            origins.record(key, overlay)
     for text in overrides:
         key, value = parse_override(text)
         _set_dotted(tree, key, value, f"--set {text}")
-    return _build(Config, tree, "", str(path))
+        origins.record(key, f"--set {text}")
+    return _build(Config, tree, "", origins)
 
 
 def _flatten(tree: dict, prefix: str = "") -> list[tuple[str, Any]]:

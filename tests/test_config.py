@@ -227,7 +227,7 @@ def test_a_value_out_of_range_stops_at_load_naming_file_key_and_range(key):
     with pytest.raises(ConfigError) as exc:
         load_config(PARAMS, [f"{key}={bad}"])
     message = str(exc.value)
-    assert message.startswith(f"{PARAMS}: {key}") and "expected" in message
+    assert message.startswith(f"--set {key}={bad}: {key}") and "expected" in message, message
     assert "\n" not in message
     load_config(PARAMS, [f"{key}={good}"])  # the limit itself, where it is admitted
 
@@ -256,7 +256,38 @@ def test_a_value_out_of_range_stops_at_load_naming_file_key_and_range(key):
 def test_range_errors_read_as_one_line(override, message):
     with pytest.raises(ConfigError) as exc:
         load_config(PARAMS, [override])
-    assert str(exc.value) == f"{PARAMS}: {message}"
+    assert str(exc.value) == f"--set {override}: {message}"
+
+
+def test_a_bad_value_is_named_by_where_it_came_from(tmp_path):
+    """The params file, the profile or the ``--set`` that gave the value (a message naming
+    params.yaml for a value the file does not hold sent people to the wrong place)."""
+    bad = tmp_path / "params.yaml"
+    bad.write_text(PARAMS.read_text().replace("  batch_size: 32", "  batch_size: 0", 1))
+    with pytest.raises(ConfigError) as exc:
+        load_config(bad)
+    assert str(exc.value) == f"{bad}: train.batch_size: expected an integer >= 1, got 0"
+    load_config(bad, ["train.batch_size=8"])  # the override replaces the file's value
+    good = tmp_path / "good" / "params.yaml"
+    (good.parent / "profiles").mkdir(parents=True)
+    good.write_text(PARAMS.read_text())
+    overlay = good.parent / "profiles" / "odd.yaml"
+    overlay.write_text("train:\n  batch_size: 0\ndata:\n  categories: [car, car]\n")
+    with pytest.raises(ConfigError) as exc:
+        load_config(good, profile="odd")
+    assert str(exc.value).startswith(f"{overlay}: ")
+    with pytest.raises(ConfigError) as exc:
+        load_config(good, ["data.categories=[chair]"], profile="odd")
+    assert str(exc.value) == f"{overlay}: train.batch_size: expected an integer >= 1, got 0"
+    cases = {  # a section replaced by --set: its keys, and the items of a list, are the set's
+        "train={}": "--set train={}: missing key train.",
+        "data.categories=[car,7]": "--set data.categories=[car,7]: data.categories[1]: expected "
+        "str, got 7",
+    }
+    for override, start in cases.items():
+        with pytest.raises(ConfigError) as exc:
+            load_config(PARAMS, [override])
+        assert str(exc.value).startswith(start), str(exc.value)
 
 
 @pytest.mark.parametrize(

@@ -246,7 +246,8 @@ def test_prepare_refuses_to_replace_a_directory_holding_other_files(tiny, tmp_pa
     ("train.epoch=3", ("unknown key train.epoch", "known:", "epochs")),
     ("train.epochs=abc", ("train.epochs", "expected int", "got 'abc'")),
     # values out of range stop as early, even in a stage that does not use them
-    ("train.batch_size=0", ("params.yaml: train.batch_size", "expected an integer >= 1", "got 0")),
+    ("train.batch_size=0",
+     ("--set train.batch_size=0: train.batch_size", "expected an integer >= 1", "got 0")),
     ("data.image_size=50", ("data.image_size", "a multiple of 16 in [16, 4096]", "got 50")),
     ("infer.n_dropout=1", ("infer.n_dropout", "expected an integer >= 2", "got 1")),
 ])
