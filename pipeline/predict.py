@@ -47,7 +47,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from pipeline.data.pascal3d import CropWindow, crop_image, crop_window
+from pipeline.data.pascal3d import (
+    MAX_CROP_RATIO,
+    CropWindow,
+    box_problem,
+    crop_image,
+    crop_window,
+)
 from pipeline.errors import DataError, UserError
 from pipeline.eval.evaluation import keypoints_px
 from pipeline.hulls import HullSet, load_hulls
@@ -68,11 +74,6 @@ __all__ = [
 ]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
-
-#: The longest crop a box may ask for, in multiples of the image's longer side: the crop is
-#: zero padded at full source resolution before it is resized, and a box that much larger than
-#: its image cannot be around an object in it.
-MAX_CROP_RATIO = 4
 
 
 def read_image(path: str | Path) -> np.ndarray:
@@ -141,19 +142,11 @@ def window_for(
     x0, y0, x1, y1 = (float(v) for v in box)
     if not (x1 > x0 and y1 > y0) or not all(math.isfinite(v) for v in (x0, y0, x1, y1)):
         raise UserError(f"bbox: expected x0,y0,x1,y1 with x1 > x0 and y1 > y0, got {list(box)}")
-    if x1 <= 0 or y1 <= 0 or x0 >= w or y0 >= h:
-        raise UserError(
-            f"bbox: {[x0, y0, x1, y1]} lies outside the {w} x {h} image; expected a box that "
-            "overlaps it"
-        )
-    window = crop_window(np.array([x0, y0, x1 - x0, y1 - y0]), enlarge, size)
-    if window.side > MAX_CROP_RATIO * max(h, w):
-        raise UserError(
-            f"bbox: {[x0, y0, x1, y1]} with enlarge {enlarge} asks for a crop of side "
-            f"{window.side} px; expected at most {MAX_CROP_RATIO}x the {w} x {h} image's "
-            "longer side"
-        )
-    return window
+    xywh = np.array([x0, y0, x1 - x0, y1 - y0])
+    problem = box_problem(xywh, enlarge, h, w)
+    if problem:
+        raise UserError(f"bbox: {[x0, y0, x1, y1]} {problem}")
+    return crop_window(xywh, enlarge, size)
 
 
 def check_options(

@@ -481,6 +481,13 @@ BAD_CASES = {
     "no p3d_info": (_delete(2, "p3d_info"), "entry 2: missing field p3d_info"),
     "bad bbox": (_set([1, "p3d_info", ("bbox", [1.0, 2.0, 0.0, 5.0])]),
                  "entry 1: field p3d_info.bbox: expected [x, y, w, h] with w, h > 0"),
+    "box off the image": (_set([1, "p3d_info", ("bbox", [1e4, 1e4, 10.0, 10.0])]),
+                          "entry 1: field p3d_info.bbox: [10000.0, 10000.0, 10.0, 10.0] lies "
+                          "outside the "),
+    # the crop is zero padded at full size before it is resized: 1e9 px would be 3 EiB
+    "huge box": (_set([1, "p3d_info", ("bbox", [0.0, 0.0, 1e9, 1e9])]),
+                 "entry 1: field p3d_info.bbox: [0.0, 0.0, 1000000000.0, 1000000000.0] with "
+                 "enlarge 1.1 asks for a crop of side 1100000000 px; expected at most 4x the "),
     "short bbox": (_set([1, "p3d_info", ("bbox", [1.0, 2.0])]),
                    "entry 1: p3d_info: field bbox: expected 4 numbers, got shape (2,)"),
     "unknown class": (_unknown_class, "entry 1: field p3d_info.p3d_class: unknown class "

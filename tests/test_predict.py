@@ -283,9 +283,9 @@ def test_cli_refuses_bad_options_in_one_line(tiny, tmp_path):
         ("--mc", "1"): "error: --mc: expected 0 (off) or at least 2 passes (the Welch test "
         "compares two or more), got 1",
         ("--enlarge", "nan"): "error: --enlarge: expected a finite factor > 0, got nan",
-        ("--bbox", "0,0,1e9,1e9"): "error: bbox: [0.0, 0.0, 1000000000.0, 1000000000.0] with "
-        "enlarge 1.1 asks for a crop of side 1100000000 px; expected at most 4x the 32 x 32 "
-        "image's longer side",
+        ("--bbox", "0,0,1e9,1e9"): f"error: {src}: bbox: [0.0, 0.0, 1000000000.0, "
+        "1000000000.0] with enlarge 1.1 asks for a crop of side 1100000000 px; expected at "
+        "most 4x the 32 x 32 image's longer side",
     }
     for args, line in cases.items():
         res = _cli(pipe, tmp_path, str(src), "--category", data.categories[0], "--out", str(out),
@@ -293,6 +293,34 @@ def test_cli_refuses_bad_options_in_one_line(tiny, tmp_path):
         assert res.returncode == 2, res.stderr
         assert res.stderr.strip().splitlines() == [line]
         assert not (out / "predictions.parquet").exists()
+
+
+def test_a_box_that_misses_one_image_is_that_images_error(tiny, tmp_path):
+    """``--bbox`` applies to every image, so the one it misses is named, and skipped under
+    ``--on-error skip`` like an unreadable file; the image it fits is predicted."""
+    pipe, _, data, _ = tiny
+    small = _write(tmp_path / "small.png", data.images[0])  # 32 x 32
+    large = _write(tmp_path / "large.png", cv2.resize(data.images[1], (64, 64)))
+    out = tmp_path / "out"
+    args = (str(small), str(large), "--category", data.categories[0], "--out", str(out),
+            "--bbox", "40,40,60,60", "--no-figures")
+    stop = _cli(pipe, tmp_path, *args)
+    assert stop.returncode == 2, stop.stderr
+    assert stop.stderr.strip().splitlines() == [
+        f"error: {small}: bbox: [40.0, 40.0, 60.0, 60.0] lies outside the 32 x 32 image; "
+        "expected a box that overlaps it"
+    ]
+    assert not (out / "predictions.parquet").exists()
+    skip = _cli(pipe, tmp_path, *args, "--on-error", "skip")
+    assert skip.returncode == 0, skip.stderr
+    skipped = [ln for ln in skip.stderr.splitlines() if ln.startswith("skipped:")]
+    assert skipped == [
+        f"skipped: {small}: bbox: [40.0, 40.0, 60.0, 60.0] lies outside the 32 x 32 image; "
+        "expected a box that overlaps it"
+    ]
+    table = pq.read_table(out / "predictions.parquet").to_pydict()
+    assert [Path(s).name for s in table["source"]] == ["large.png"]
+    assert "1 images, 1 skipped" in skip.stdout
 
 
 def test_a_float_tiff_is_refused_by_its_pixel_type(tmp_path):

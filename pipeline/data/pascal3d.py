@@ -410,6 +410,28 @@ def crop_window(bbox: np.ndarray, enlarge: float, size: int) -> CropWindow:
     return CropWindow(x0, y0, side, size)
 
 
+#: The longest crop a box may ask for, in multiples of its image's longer side: the crop is
+#: zero padded at full source resolution before it is resized, and a box that much larger than
+#: its image cannot be around an object in it.
+MAX_CROP_RATIO = 4
+
+
+def box_problem(bbox: np.ndarray, enlarge: float, height: int, width: int) -> str | None:
+    """Why the box ``[x, y, w, h]`` cannot crop an image of ``height x width``, as the end of a
+    sentence about the box: it lies outside the image, or its crop (``enlarge`` times its
+    longer side) is longer than :data:`MAX_CROP_RATIO` times the image's. None when usable."""
+    x, y, w, h = (float(v) for v in bbox)
+    if x + w <= 0 or y + h <= 0 or x >= width or y >= height:
+        return f"lies outside the {width} x {height} image; expected a box that overlaps it"
+    side = crop_window(bbox, enlarge, 1).side
+    if side > MAX_CROP_RATIO * max(height, width):
+        return (
+            f"with enlarge {enlarge} asks for a crop of side {side} px; expected at most "
+            f"{MAX_CROP_RATIO}x the {width} x {height} image's longer side"
+        )
+    return None
+
+
 def crop_image(image: np.ndarray, window: CropWindow) -> np.ndarray:
     """``(H, W, 3)`` uint8 -> ``(size, size, 3)`` uint8: crop (zero padded) and resize."""
     height, width = image.shape[:2]
@@ -788,7 +810,11 @@ def _class_records(
     seg = np.empty((n, size, size), np.uint8)
     scale = np.empty(n, np.float32)
     for row, s in enumerate(samples):
-        source = _read_image(s.image, f"{scan.path}: entry {s.index}", s.rel)
+        where = f"{scan.path}: entry {s.index}"
+        source = _read_image(s.image, where, s.rel)
+        problem = box_problem(s.bbox, enlarge, *source.shape[:2])
+        if problem:
+            raise DataError(f"{where}: field p3d_info.bbox: {s.bbox.tolist()} {problem}")
         window = crop_window(s.bbox, enlarge, size)
         images[row] = crop_image(source, window)
         defined = s.kp_defined

@@ -2,9 +2,10 @@
 :func:`pipeline.predict.load_model` and :meth:`PPHPredictor.predict`.
 
 Writes ``DIR/predictions.parquet`` (one row per image, schema ``image-predictions`` v1),
-``DIR/<stem>.json`` and ``DIR/<stem>.png`` per image. A missing or unreadable input stops the
-run with one line naming the file and exit code 2 (``--on-error stop``, the default) or is
-reported in one line and skipped (``--on-error skip``).
+``DIR/<stem>.json`` and ``DIR/<stem>.png`` per image. A missing or unreadable input, or one
+that ``--bbox`` misses (or asks a crop far larger than), stops the run with one line naming the
+file and exit code 2 (``--on-error stop``, the default) or is reported in one line and skipped
+(``--on-error skip``).
 """
 
 from __future__ import annotations
@@ -13,13 +14,18 @@ import json
 import sys
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from tqdm import tqdm
 
 from pipeline.errors import DataError, UserError
 from pph.options import user_errors
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from pipeline.predict import PPHPredictor
 
 
 class OnError(StrEnum):
@@ -66,6 +72,24 @@ def unique_stems(paths: list[Path]) -> list[str]:
     return names
 
 
+def read_in_box(
+    path: Path, predictor: PPHPredictor, box: tuple[float, ...] | None, enlarge: float | None
+) -> np.ndarray:
+    """The image at ``path``, checked against ``--bbox``: a box it cannot use (outside this
+    image, or a crop far larger than it) is that file's error, so ``--on-error skip`` skips
+    the image as it does an unreadable one."""
+    from pipeline.predict import read_image, window_for
+
+    image = read_image(path)
+    if box is not None:
+        try:
+            factor = predictor.bbox_enlarge if enlarge is None else enlarge
+            window_for(image.shape, predictor.image_size, box, factor)
+        except UserError as exc:
+            raise DataError(f"{path}: {exc}") from None
+    return image
+
+
 @user_errors
 def command(
     inputs: Annotated[list[Path], typer.Argument(help="images or directories of images")],
@@ -82,7 +106,7 @@ def command(
     alpha: Annotated[float, typer.Option(help="Welch test significance level")] = 0.05,
     batch_size: Annotated[int, typer.Option(help="images per batch")] = 16,
     device: Annotated[str, typer.Option(help="cpu, cuda or auto")] = "cpu",
-    on_error: Annotated[OnError, typer.Option(help="bad input file: stop or skip")] = OnError.stop,
+    on_error: Annotated[OnError, typer.Option(help="bad file or box: stop or skip")] = OnError.stop,
     figures: Annotated[bool, typer.Option(help="write a PNG per image")] = True,
     progress: Annotated[bool, typer.Option(help="progress bar")] = True,
 ) -> None:
@@ -91,7 +115,6 @@ def command(
         check_options,
         figure,
         load_model,
-        read_image,
         record,
         write_table_of,
     )
@@ -125,7 +148,7 @@ def command(
                 paths[start : start + batch_size], names[start : start + batch_size], strict=True
             ):
                 try:
-                    batch.append(read_image(path))
+                    batch.append(read_in_box(path, predictor, box, enlarge))
                 except DataError as exc:
                     if on_error is OnError.stop:
                         raise
