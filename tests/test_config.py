@@ -176,6 +176,16 @@ def test_unknown_profile():
         command_for("nope")
 
 
+def test_a_bad_profile_is_named_before_dvc_runs(tmp_path, monkeypatch):
+    (tmp_path / "profiles").mkdir()
+    (tmp_path / "params.yaml").write_text(PARAMS.read_text())
+    (tmp_path / "profiles" / "odd.yaml").write_text("infer:\n  n_dropout: 1\n")
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ConfigError) as exc:
+        command_for("odd")
+    assert str(exc.value).startswith("profiles/odd.yaml: infer.n_dropout: expected an integer >= 2")
+
+
 # every bounded key, a value just outside its range and one just inside it
 OUT_AND_IN = {
     "data.seed": (-1, 0),

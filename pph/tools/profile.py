@@ -40,7 +40,9 @@ def command_for(name: str) -> list[str]:
     if name == "default":
         return ["dvc", "repro"]
     pairs = profile_overrides(name)
-    # validate the overlay against the schema before DVC touches params.yaml
+    # validate the overlay against the schema before DVC touches params.yaml: as the profile
+    # (a bad value is named by the profile's file), then as the -S values DVC will be given
+    load_config("params.yaml", profile=name)
     load_config("params.yaml", [f"{k}={hydra_value(v)}" for k, v in pairs])
     args = ["dvc", "exp", "run"]
     for key, value in pairs:
