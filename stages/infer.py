@@ -29,13 +29,16 @@ from pph.config import Config, ConfigError, as_dict
 from pph.data import build_hulls
 
 
-def infer_alpha(cfg: Config, recursion: str) -> float:
+def infer_alpha(cfg: Config, recursion: str, params: str = "params.yaml") -> float:
     """``recursion``'s Welch level (:func:`pipeline.pseudo.inference.recursion_alpha`): its
-    place in the chain of ``cfg.recursions`` (r1 is the first)."""
+    place in the chain of ``cfg.recursions`` (r1 is the first); ``params`` names the file
+    read, for the message."""
     names = cfg.recursion_names()
     if recursion not in names[1:]:
-        raise ConfigError(f"params.yaml: recursions: no recursion {recursion!r} to pseudo-label "
-                          f"for (known: {', '.join(names[1:]) or 'none'})")
+        raise ConfigError(
+            f"{params}: recursions: no recursion {recursion!r} to pseudo-label "
+            f"for (known: {', '.join(names[1:]) or 'none'})"
+        )
     # infer.alpha and infer.alpha_decay are refused out of range when the params are read
     return recursion_alpha(cfg.infer.alpha, cfg.infer.alpha_decay, names.index(recursion))
 
@@ -51,7 +54,7 @@ def command(
     cfg, recursion = common.config(), common.recursion
     progress = common.progress
     set_threads(cfg)
-    alpha = infer_alpha(cfg, recursion)
+    alpha = infer_alpha(cfg, recursion, str(common.params))
     extra = {
         "recursion": recursion,
         "n_dropout": cfg.infer.n_dropout,

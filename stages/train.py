@@ -31,14 +31,17 @@ from pph.data import build_hulls
 RESUME_DIR = Path(".pph-resume")
 
 
-def online_args(cfg: Config, recursion: str) -> OnlineSearchArgs | None:
-    """The online search's settings for ``recursion`` (None: r0, or ``search.online`` off)."""
+def online_args(
+    cfg: Config, recursion: str, params: str = "params.yaml"
+) -> OnlineSearchArgs | None:
+    """The online search's settings for ``recursion`` (None: r0, or ``search.online`` off);
+    ``params`` names the file read, for the message."""
     search = cfg.search
     if recursion == "r0" or not search.online:
         return None
     if not search.enabled:
         raise ConfigError(
-            "params.yaml: field search.online: true needs search.enabled: true (plain "
+            f"{params}: field search.online: true needs search.enabled: true (plain "
             "self-training has no search to run online)"
         )
     return OnlineSearchArgs(
@@ -88,7 +91,7 @@ def _train(
         if labels is None or targets is None:
             raise DataError(f"train -r {recursion}: --labels and --targets are required for r > 0")
         unlabeled = prepared.subset(~prepared.is_labeled)
-        args = online_args(cfg, recursion)
+        args = online_args(cfg, recursion, str(common.params))
         maps = ("pseudo_labels",) if args is None else ("pseudo_labels", "search_labels")
         filtered = read_filtered(labels, unlabeled, maps=maps)  # read once
         pseudo = read_pseudo_for_training(labels, targets, unlabeled, hulls, filtered)

@@ -157,3 +157,23 @@ def test_the_welch_level_tightens_by_recursion_depth():
         infer_alpha(cfg, "r0")
     with pytest.raises(ValueError, match="recursion depth"):
         recursion_alpha(0.05, 0.5, 0)
+
+
+def test_infer_names_the_params_file_it_read(tmp_path):
+    """``-r`` outside the params' recursions: the line names the file given with --params (it
+    said params.yaml whatever the file), before any model or data is read."""
+    import subprocess
+    import sys
+
+    params = tmp_path / "mine.yaml"
+    params.write_text((Path(__file__).resolve().parents[1] / "params.yaml").read_text())
+    res = subprocess.run(
+        [sys.executable, "-m", "pph", "infer", "-r", "r7", "--params", str(params),
+         "--model", "none.pt", "--data", "none.parquet", "--out", "mc", "--no-progress"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=120,
+    )
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.strip().splitlines() == [
+        f"error: {params}: recursions: no recursion 'r7' to pseudo-label for (known: r1, r2, r3)"
+    ]
+    assert not (tmp_path / "mc").exists()

@@ -157,6 +157,8 @@ def test_the_train_stage_reads_the_online_settings():
     off = load_config(params, ["search.online=true", "search.enabled=false"])
     with pytest.raises(ConfigError, match=r"search\.online: true needs search\.enabled: true"):
         online_args(off, "r1")
+    with pytest.raises(ConfigError, match=r"^mine\.yaml: field search\.online"):
+        online_args(off, "r1", "mine.yaml")  # the stage passes the file its --params named
 
 
 def test_due_and_settings_checks():
