@@ -237,6 +237,14 @@ class PPHPredictor:
             f"{list(self.categories)}, image size {self.image_size})"
         )
 
+    def window(
+        self, shape: tuple[int, ...], box: Sequence[float] | None, enlarge: float | None = None
+    ) -> CropWindow:
+        """:func:`window_for` at this model's input size; ``enlarge`` defaults to the
+        checkpoint's ``bbox_enlarge``."""
+        factor = self.bbox_enlarge if enlarge is None else enlarge
+        return window_for(shape, self.image_size, box, factor)
+
     def prepare(
         self,
         images: Sequence[np.ndarray],
@@ -255,7 +263,7 @@ class PPHPredictor:
             img = np.asarray(img)
             if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
                 img = as_rgb(img, f"images[{i}]")
-            win = window_for(img.shape, s, None if boxes is None else boxes[i], enlarge)
+            win = self.window(img.shape, None if boxes is None else boxes[i], enlarge)
             out[i] = crop_image(img, win)
             windows.append(win)
         return out, windows

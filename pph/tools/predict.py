@@ -78,13 +78,12 @@ def read_in_box(
     """The image at ``path``, checked against ``--bbox``: a box it cannot use (outside this
     image, or a crop far larger than it) is that file's error, so ``--on-error skip`` skips
     the image as it does an unreadable one."""
-    from pipeline.predict import read_image, window_for
+    from pipeline.predict import read_image
 
     image = read_image(path)
     if box is not None:
         try:
-            factor = predictor.bbox_enlarge if enlarge is None else enlarge
-            window_for(image.shape, predictor.image_size, box, factor)
+            predictor.window(image.shape, box, enlarge)
         except UserError as exc:
             raise DataError(f"{path}: {exc}") from None
     return image
