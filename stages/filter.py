@@ -77,9 +77,10 @@ def command(
             where=str(mc),
         )
         if cfg.filter.oracle_labels != "none":
-            filtered = with_oracle_labels(filtered, mine.segmentation, cfg.filter.oracle_labels,
-                                          where=str(data))
-        artifacts.write_filtered(out, filtered, extra, shard)
+            filtered = with_oracle_labels(
+                filtered, mine.segmentation, cfg.filter.oracle_labels, where=str(data)
+            )
+        artifacts.write_filtered(out, filtered, mine, extra, shard)
         report(filtered, mc_rows, shard)
 
     def merge_parts(shard: distributed.Shard) -> None:

@@ -94,7 +94,7 @@ def command(
             shard.index,
             shard.count,
         )
-        write_mc(out, rows, extra, shard)
+        write_mc(out, rows, unlabeled, extra, shard)
         certain = f"{rows.certain.mean():.1%}" if len(rows.sample_ids) else "-"
         typer.echo(
             f"{recursion}: MC inference on {len(rows.sample_ids)} unlabeled samples{shard.label} "

@@ -82,7 +82,7 @@ def command(
             n_rounds=cfg.search.n_rounds,
             threads=cfg.train.num_threads,
         )
-        artifacts.write_targets(out, targets, extra, shard)
+        artifacts.write_targets(out, targets, mine, extra, shard)
         report(targets, mc_rows, shard)
 
     def merge_parts(shard: distributed.Shard) -> None:

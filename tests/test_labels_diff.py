@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from pipeline.data.parquet import read_table, write_table
 from pipeline.data.png import encode_png
 from pipeline.errors import DataError
 from pipeline.hulls import load_hulls
@@ -37,8 +38,9 @@ def base_sample(sid: str, cat: str) -> dict:
     return {"sample_id": sid, "category": cat, "label": lab, "targets": tgt, "direction": 1}
 
 
-def write_version(root: Path, samples: list[dict]) -> LabelsVersion:
-    """``root/filtered`` and ``root/targets`` artifacts of ``samples``, read back."""
+def write_version(root: Path, samples: list[dict], schema_version: int = 3) -> LabelsVersion:
+    """``root/filtered`` and ``root/targets`` artifacts of ``samples``, read back;
+    ``schema_version`` 2: as written before rows carried ``image_digest``."""
     cols_f = {"sample_id": [], "category": [], "pseudo_label_png": [], "search_label_png": [],
               "direction": [],
               "plane_visible": [], "agreement": []}
@@ -49,6 +51,7 @@ def write_version(root: Path, samples: list[dict]) -> LabelsVersion:
         for cols in (cols_f, cols_t):
             cols["sample_id"].append(s["sample_id"])
             cols["category"].append(s["category"])
+            cols.setdefault("image_digest", []).append(s.get("digest", s["sample_id"]))
         cols_f["pseudo_label_png"].append(encode_png(s["label"]))
         cols_f["search_label_png"].append(encode_png(s["label"]))
         cols_f["direction"].append(s["direction"])
@@ -61,15 +64,18 @@ def write_version(root: Path, samples: list[dict]) -> LabelsVersion:
         cols_t["moved"].append([False] * k)
     for kind, cols in (("filtered", cols_f), ("targets", cols_t)):
         (root / kind).mkdir(parents=True, exist_ok=True)
-        write_part(root / kind, kind, cols, {"recursion": root.name})
-    return LabelsVersion(read_artifact(root / "filtered", "filtered")[0],
-                         read_artifact(root / "targets", "targets")[0], root.name)
+        path = write_part(root / kind, kind, cols, {"recursion": root.name})
+        if schema_version == 2:
+            table, extra = read_table(path, kind, 3)
+            write_table(path, table.drop_columns(["image_digest"]), kind, 2, extra)
+    return LabelsVersion(read_artifact(root / "filtered", "filtered", 2)[0],
+                         read_artifact(root / "targets", "targets", 2)[0], root.name)
 
 
 def known_pair() -> tuple[list[dict], list[dict]]:
     """A and B: car_2 removed, chair_2 added; 3 targets moved by 5, 0.5 and 2 px (one more by
     1e-4 px, below tol); 7 label changes, 4 pixels became uncertain, 3 became certain; one
-    depth direction flipped."""
+    depth direction flipped; one sample's labels made from another image."""
     ids = [("car_0", CARS), ("car_1", CARS), ("car_2", CARS), ("chair_0", CHAIRS),
            ("chair_1", CHAIRS)]
     a = [base_sample(s, c) for s, c in ids]
@@ -84,6 +90,7 @@ def known_pair() -> tuple[list[dict], list[dict]]:
     car1["label"][8, :4] = 255  # 4 become uncertain
     chair0["label"][0, :3] = 3  # 3 become certain
     chair1["direction"] = -1
+    chair1["digest"] = "another image"
     return a, b
 
 
@@ -111,6 +118,7 @@ def check_known(d: dict) -> None:
     assert chair["pixels"]["became_certain"] == 3 and chair["pixels"]["label_changed"] == 0
     directions = [x["direction_changed"] for x in (o, car, chair)]
     assert directions == [1, 0, 1]
+    assert [x["image_changed"] for x in (o, car, chair)] == [1, 0, 1]
 
 
 def env() -> dict[str, str]:
@@ -151,6 +159,7 @@ def test_library_known_differences(tmp_path):
     assert [r.split()[0] for r in rows] == ["category", CARS, CHAIRS, "all"]
     assert len({len(r) for r in rows}) == 1  # aligned columns
     assert "3/44" in rows[3] and "removed: car_2" in text
+    assert rows[3].split()[-1] == "1" and "note: 1 common samples were made from other" in text
 
 
 def test_library_nonfinite_and_errors(tmp_path):
@@ -196,6 +205,18 @@ def test_cli_between_recursions(tmp_path):
     assert bad.exit_code == 2 and "pph.schema: expected 'targets'" in bad.stderr
     wrong = runner.invoke(app, ["diff", "r1", "HEAD:x", "--repo", str(tmp_path)])
     assert wrong.exit_code == 2 and "expected rK, REV or REV:rK" in wrong.stderr
+    # labels written before rows carried image digests (schema v2) compare as they did
+    write_version(tmp_path / "data" / "r4", a, schema_version=2)
+    old = runner.invoke(app, ["diff", "r4", "r2", "--json", "--repo", str(tmp_path)])
+    assert old.exit_code == 0, old.stderr
+    def without_images(counts: dict) -> dict:
+        return {k: v for k, v in counts.items() if k != "image_changed"}
+
+    old_json = json.loads(old.stdout)
+    assert old_json["overall"]["image_changed"] is None  # v2 records no image digests
+    assert without_images(old_json["overall"]) == without_images(out["overall"])
+    assert {c: without_images(v) for c, v in old_json["per_category"].items()} == {
+        c: without_images(v) for c, v in out["per_category"].items()}
 
 
 # ---------------------------------------------------------------------------------------------

@@ -206,7 +206,8 @@ def _write_checkpoint(target: Path) -> None:
 
 def _write_artifact_dir(target: Path) -> None:  # as the infer/filter/search stages do
     with atomic_dir(target) as tmp:
-        cols = {"sample_id": ["s0"], "category": ["car"], "targets_2d": [[1.0, 2.0]],
+        cols = {"sample_id": ["s0"], "category": ["car"], "image_digest": ["0" * 16],
+                "targets_2d": [[1.0, 2.0]],
                 "chosen_plane": [[0]], "chosen_candidate": [[0]], "iou": [[0.5]],
                 "moved": [[True]]}
         write_part(tmp, "targets", cols, {})

@@ -612,3 +612,32 @@ def test_search_counts_the_class_just_below_the_offset_as_certain():
     np.testing.assert_allclose(res.iou, np.full((1, 4), 400 / inside, np.float32))
     _, _, _, slow_iou = slow_search(kp, np.ones((1, 4)), labels, planes, 4, np.zeros((1, 0, 4, 2)))
     np.testing.assert_array_equal(res.iou, slow_iou)
+
+
+def test_stages_refuse_artifacts_of_another_data_preparation(tiny, tmp_path):
+    """Data prepared with another setting of the generator (a sweep over data.synth): the same
+    sample ids and labeled subset, other images. An mc artifact of the tiny pipeline's data
+    must not pass for this data's (filter), nor its filtered labels and targets (search,
+    train). (Another data.seed draws another labeled subset: the ids tell that apart.)"""
+    res = tiny.run("prepare", "--out", "prepared", cwd=tmp_path,
+                   sets=(*tiny.sets, "data.synth.colour_jitter=0.2"))
+    assert res.returncode == 0, res.stderr[-3000:]
+    other = tmp_path / "prepared/train.parquet"
+    ids = [read_table(p, "prepared", 1)[0].select(["sample_id", "is_labeled"]).to_pylist()
+           for p in (prepared(tiny), other)]
+    assert ids[0] == ids[1]  # what made the mix-up silent before rows carried image digests
+    mc = tiny.root / "data/r1/mc"
+    assert_refused(run_filter(tiny, tmp_path, data=other), str(mc), "field image_digest",
+                   "samples were made from other images than the prepared data given")
+    assert no_outputs(tmp_path, "filtered", "filter.json")
+    res = tiny.run("search", "-r", "r1", "--no-progress", "--mc", str(mc),
+                   "--labels", str(tiny.root / "data/r1/filtered"), "--data", str(other),
+                   "--out", "targets", "--metrics-out", "search.json", cwd=tmp_path)
+    assert_refused(res, str(mc), "field image_digest")
+    assert no_outputs(tmp_path, "targets", "search.json")
+    data_r1 = tiny.root / "data/r1"
+    res = tiny.run("train", "-r", "r1", "--no-progress", "--data", str(other),
+                   "--labels", str(data_r1 / "filtered"), "--targets", str(data_r1 / "targets"),
+                   "--out", "model.pt", "--curve", "curve.csv", cwd=tmp_path)
+    assert_refused(res, str(data_r1 / "filtered"), "field image_digest")
+    assert no_outputs(tmp_path, "model.pt", "curve.csv")

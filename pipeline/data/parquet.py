@@ -117,9 +117,14 @@ def check_columns(table: pa.Table, required: pa.Schema, where: str) -> None:
 
 
 def read_table(
-    path: str | Path, schema_name: str, version: int, required: pa.Schema | None = None
+    path: str | Path,
+    schema_name: str,
+    version: int | tuple[int, ...],
+    required: pa.Schema | None = None,
 ) -> tuple[pa.Table, dict[str, Any]]:
-    """Read and check a table written by :func:`write_table`; returns (table, extra)."""
+    """Read and check a table written by :func:`write_table`; returns (table, extra).
+    ``version``: the schema version expected, or a tuple of those accepted (a reader of an
+    older version then checks what that version holds itself)."""
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path}: file not found (run the stage that writes it)")
@@ -137,9 +142,11 @@ def read_table(
             f"{path}: field pph.schema: expected {schema_name!r}, got {got or 'none'!r}"
         )
     got_version = meta.get(b"pph.schema_version", b"").decode()
-    if got_version != str(version):
+    accepted = (version,) if isinstance(version, int) else version
+    if got_version not in {str(v) for v in accepted}:
+        expected = " or ".join(str(v) for v in accepted)
         raise DataError(
-            f"{path}: field pph.schema_version: expected {version}, got {got_version or 'none'}"
+            f"{path}: field pph.schema_version: expected {expected}, got {got_version or 'none'}"
         )
     if required is not None:
         check_columns(table, required, str(path))

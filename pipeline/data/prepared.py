@@ -64,6 +64,16 @@ def hulls_digest(hulls: HullSet) -> str:
     return hashlib.sha256(dump_hulls(hulls).encode()).hexdigest()[:16]
 
 
+def image_digests(images: np.ndarray) -> list[str]:
+    """Per image of ``(N, H, W, C)`` uint8 ``images`` a 16-hex-digit BLAKE2b digest of its
+    pixels and shape: what ties an artifact's row to the image it was made from (a sample id
+    names a category's n-th sample whatever the data settings; its image depends on them)."""
+    images = np.ascontiguousarray(images, dtype=np.uint8)
+    shape = repr(images.shape[1:]).encode()
+    return [hashlib.blake2b(shape + image.tobytes(), digest_size=8).hexdigest()
+            for image in images]
+
+
 class CategoryRecords(NamedTuple):
     """Samples of one category in local keypoint order, ready to become rows."""
 

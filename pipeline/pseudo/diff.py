@@ -2,9 +2,9 @@
 
 ``dvc diff`` says which files of ``data/<rK>/{filtered,targets}`` changed; this module says
 what changed inside them. A version is the pair of tables of one recursion, as read by
-:func:`pipeline.pseudo.io.read_artifact` (``filtered`` v1 and ``targets`` v1; see that
-module for the columns). Samples are matched by ``sample_id``; a sample's category is its
-``category`` column. Every count below is given overall and per category.
+:func:`pipeline.pseudo.io.read_artifact` (schema v2 or v3; see that module for the columns:
+v3 adds ``image_digest``, which is not compared). Samples are matched by ``sample_id``; a
+sample's category is its ``category`` column. Every count below is given overall and per category.
 
 - ``samples``: rows of A (``a``) and of B (``b``); ``added`` (in B only), ``removed`` (in A
   only) and ``common`` (in both).
@@ -19,6 +19,9 @@ module for the columns). Samples are matched by ``sample_id``; a sample's catego
   ``certainty_changed``. ``label_changed`` and ``certainty_changed`` are disjoint.
 - ``direction_changed``: common samples whose chosen depth direction (+1 predicted, -1
   reversed) differs.
+- ``image_changed``: common samples whose ``image_digest`` differs, i.e. whose labels were made
+  from another image (data prepared with other settings): their label and target changes
+  compare different images. ``None`` when a version predates the digests (schema v2).
 
 JSON form (:func:`as_dict`, schema ``pph.labels_diff`` version 1)::
 
@@ -37,7 +40,7 @@ JSON form (:func:`as_dict`, schema ``pph.labels_diff`` version 1)::
                           "displacement_mean_px", "displacement_max_px"},   # floats or null
               "pixels": {"compared", "label_changed", "certainty_changed",
                          "became_uncertain", "became_certain"},
-              "direction_changed": int}
+              "direction_changed": int, "image_changed": int | null}
 
 All counts are integers; displacements are pixels rounded to 6 decimals.
 """
@@ -98,6 +101,7 @@ class DiffCounts(NamedTuple):
     targets: TargetCounts
     pixels: PixelCounts
     direction_changed: int
+    image_changed: int | None  # None: a version without image digests (schema v2)
 
 
 class LabelsDiff(NamedTuple):
@@ -118,10 +122,20 @@ class _Rows(NamedTuple):
     categories: np.ndarray  # (N,) str
     filtered: pa.Table
     targets: pa.Table
+    digests: np.ndarray | None  # (N,) str image digests; None: written before them (v2)
+
+
+# the columns compared: every artifact column but image_digest, which versions written
+# before it (schema v2) lack
+_COMPARED = tuple(pa.schema([f for f in schema if f.name != "image_digest"])
+                  for schema in (FILTERED_SCHEMA, TARGETS_SCHEMA))
 
 
 def _check_table(table: pa.Table, schema: pa.Schema, where: str) -> pa.Table:
-    """``table`` restricted to ``schema``'s columns, sorted by sample_id, without nulls."""
+    """``table`` restricted to ``schema``'s columns (and ``image_digest`` where it has one),
+    sorted by sample_id, without nulls."""
+    if "image_digest" in table.schema.names:
+        schema = schema.append(pa.field("image_digest", pa.string()))
     check_columns(table, schema, where)
     for fld in schema:
         if table.column(fld.name).null_count:
@@ -132,8 +146,8 @@ def _check_table(table: pa.Table, schema: pa.Schema, where: str) -> pa.Table:
 
 def _rows(version: LabelsVersion) -> _Rows:
     name = version.name
-    filtered = _check_table(version.filtered, FILTERED_SCHEMA, f"{name}: filtered")
-    targets = _check_table(version.targets, TARGETS_SCHEMA, f"{name}: targets")
+    filtered = _check_table(version.filtered, _COMPARED[0], f"{name}: filtered")
+    targets = _check_table(version.targets, _COMPARED[1], f"{name}: targets")
     ids = np.asarray(filtered.column("sample_id").to_pylist(), dtype=str)
     if len(ids) > 1 and (dup := ids[1:][ids[1:] == ids[:-1]]).size:
         raise DataError(f"{name}: filtered: column sample_id: duplicate {dup[0]!r}")
@@ -150,7 +164,10 @@ def _rows(version: LabelsVersion) -> _Rows:
         i = int(bad[0])
         raise DataError(f"{name}: sample {ids[i]}: column category: {cats[i]!r} in filtered, "
                         f"{tcats[i]!r} in targets")
-    return _Rows(name, ids, cats, filtered, targets)
+    digests = None
+    if "image_digest" in filtered.schema.names:
+        digests = np.asarray(filtered.column("image_digest").to_pylist(), dtype=str)
+    return _Rows(name, ids, cats, filtered, targets, digests)
 
 
 def _png_size(data: bytes, where: str) -> tuple[int, int]:
@@ -266,6 +283,9 @@ def diff_labels(a: LabelsVersion, b: LabelsVersion, tol_px: float = 1e-3,
     dir_a = ra.filtered.column("direction").take(pa.array(ia)).to_numpy(zero_copy_only=False)
     dir_b = rb.filtered.column("direction").take(pa.array(ib)).to_numpy(zero_copy_only=False)
     direction = per_cat((dir_a != dir_b).astype(np.float64))  # (Z,)
+    image = None
+    if ra.digests is not None and rb.digests is not None:
+        image = per_cat((ra.digests[ia] != rb.digests[ib]).astype(np.float64))  # (Z,)
 
     def counts(sel: slice | int) -> DiffCounts:
         n_moved = int(kp["moved"][sel].sum())
@@ -280,6 +300,7 @@ def diff_labels(a: LabelsVersion, b: LabelsVersion, tol_px: float = 1e-3,
             ),
             PixelCounts(*(int(v) for v in pix[:, sel].sum(axis=-1))),
             int(direction[sel].sum()),
+            None if image is None else int(image[sel].sum()),
         )
 
     per_category = {str(name): counts(slice(z, z + 1)) for z, name in enumerate(names)}
@@ -298,6 +319,7 @@ def _counts_dict(c: DiffCounts) -> dict[str, Any]:
                     "displacement_max_px": px(t.displacement_max_px)},
         "pixels": c.pixels._asdict(),
         "direction_changed": c.direction_changed,
+        "image_changed": c.image_changed,
     }
 
 
@@ -326,14 +348,15 @@ moved: keypoints of common samples whose 2D target moved by more than tol (or is
        one version only) / keypoints; mean_px, max_px: displacement of the moved ones
 label: pixels certain in both versions whose class changed / pixels of common samples
 certainty: pixels certain <-> uncertain (255); + became uncertain, - became certain
-direction: common samples whose chosen depth direction flipped"""
+direction: common samples whose chosen depth direction flipped
+image: common samples made from another image (data prepared otherwise); - not recorded"""
 
 
 def format_table(diff: LabelsDiff, a_label: str = "A", b_label: str = "B",
                  max_ids: int = 5) -> str:
     """Plain-text report: one aligned row per category and ``all``, a legend, the ids."""
     header = ["category", "A", "B", "added", "removed", "common", "moved", "mean_px", "max_px",
-              "label", "certainty", "direction"]
+              "label", "certainty", "direction", "image"]
 
     def fmt_px(v: float | None) -> str:
         return "-" if v is None else f"{v:.4f}"
@@ -344,7 +367,7 @@ def format_table(diff: LabelsDiff, a_label: str = "A", b_label: str = "B",
                 f"{t.keypoints_changed}/{t.keypoints_compared}", fmt_px(t.displacement_mean_px),
                 fmt_px(t.displacement_max_px), f"{p.label_changed}/{p.compared}",
                 f"{p.certainty_changed} (+{p.became_uncertain} -{p.became_certain})",
-                str(c.direction_changed)]
+                str(c.direction_changed), "-" if c.image_changed is None else str(c.image_changed)]
 
     rows = [header, *(row(k, v) for k, v in diff.per_category.items()), row("all", diff.overall)]
     widths = [max(len(r[j]) for r in rows) for j in range(len(header))]
@@ -354,6 +377,9 @@ def format_table(diff: LabelsDiff, a_label: str = "A", b_label: str = "B",
                                                                         strict=True)]
         lines.append("  ".join(cells).rstrip())
     lines += ["", TABLE_LEGEND]
+    if diff.overall.image_changed:
+        lines.append(f"note: {diff.overall.image_changed} common samples were made from other "
+                     "images in B than in A: their changes compare different images")
     for what, ids in (("added", diff.added), ("removed", diff.removed)):
         if ids:
             more = f" (+{len(ids) - max_ids} more)" if len(ids) > max_ids else ""

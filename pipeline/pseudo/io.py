@@ -5,25 +5,32 @@ a single-process run writes one part), rows sorted by ``sample_id`` within the m
 dataset. Keypoint arrays are the sample's category-local keypoints, flattened row-major,
 in pixels; maps are PNG (lossless); p-values are float16 bytes.
 
-``mc`` v1 (stage ``infer``): sample_id, category, keypoints_2d (k_z*2), keypoints_3d (k_z*3),
-labels_png (most probable class M by mean softmax), certain_png (1 where Welch p < alpha),
-p_value_f16 (H*W float16 little-endian), mean_prob_png (mean softmax of M, x255).
+Every row carries ``image_digest``, the digest of the sample's prepared image
+(:func:`pipeline.data.prepared.image_digests`): the readers refuse a row whose image is not the
+one of the prepared data they are given (a sample id names a category's n-th sample whatever
+the data settings, so an artifact of one data preparation would otherwise pass for another's).
 
-``filtered`` v2 (stage ``filter``): sample_id, category, pseudo_label_png (255 uncertain),
-search_label_png (the same before plane agreement: what the search scores against),
+``mc`` (stage ``infer``): sample_id, category, image_digest, keypoints_2d (k_z*2),
+keypoints_3d (k_z*3), labels_png (most probable class M by mean softmax), certain_png (1 where
+Welch p < alpha), p_value_f16 (H*W float16 little-endian), mean_prob_png (mean softmax of M,
+x255).
+
+``filtered`` (stage ``filter``): sample_id, category, image_digest, pseudo_label_png (255
+uncertain), search_label_png (the same before plane agreement: what the search scores against),
 direction (int8: +1 predicted depth, -1 reversed), plane_visible (s_z bools), agreement
 (2 floats: predicted, reversed).
 
-``targets`` v1 (stage ``search``): sample_id, category, targets_2d (k_z*2 pixels),
+``targets`` (stage ``search``): sample_id, category, image_digest, targets_2d (k_z*2 pixels),
 chosen_plane (k_z int16, local plane index or -1), chosen_candidate (k_z int16; 0 = the
 reference map, -1 none), iou (k_z float32, NaN none), moved (k_z bools).
 
 Typed access, one pair per artifact: :func:`write_mc` / :func:`read_mc` (:class:`MCRows`),
 :func:`write_filtered` / :func:`read_filtered` (:class:`FilteredRows`), :func:`write_targets` /
-:func:`read_targets` (:class:`TargetRows`). A writer takes rows in any order and writes the
-artifact (or, given a staged :class:`~pipeline.runtime.distributed.Shard`, its part); a reader
-returns the rows of a :class:`~pipeline.data.prepared.PreparedData`'s samples, in its order,
-and writing what it read gives the same bytes.
+:func:`read_targets` (:class:`TargetRows`). A writer takes rows in any order and the prepared
+data they were made from, and writes the artifact (or, given a staged
+:class:`~pipeline.runtime.distributed.Shard`, its part); a reader returns the rows of a
+:class:`~pipeline.data.prepared.PreparedData`'s samples, in its order, and writing what it read
+gives the same bytes. All kinds share one schema version (:data:`VERSION`).
 
 Shards (see :mod:`pipeline.runtime.distributed`). A sharded stage never writes into the artifact
 directory ``<dir>/<name>``: shard ``I`` of ``N`` writes ``part-0000I.parquet`` (atomically) into the
@@ -45,9 +52,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from pipeline.data.parquet import read_table, write_table
+from pipeline.data.parquet import check_columns, read_table, write_table
 from pipeline.data.png import decode_png, encode_png
-from pipeline.data.prepared import PreparedData
+from pipeline.data.prepared import PreparedData, image_digests
 from pipeline.errors import DataError
 from pipeline.hulls import HullSet
 from pipeline.runtime.atomic import atomic_dir
@@ -59,6 +66,7 @@ MC_SCHEMA = pa.schema(
     [
         ("sample_id", pa.string()),
         ("category", pa.string()),
+        ("image_digest", pa.string()),
         ("keypoints_2d", pa.list_(pa.float32())),
         ("keypoints_3d", pa.list_(pa.float32())),
         ("labels_png", pa.binary()),
@@ -71,6 +79,7 @@ FILTERED_SCHEMA = pa.schema(
     [
         ("sample_id", pa.string()),
         ("category", pa.string()),
+        ("image_digest", pa.string()),
         ("pseudo_label_png", pa.binary()),
         ("search_label_png", pa.binary()),
         ("direction", pa.int8()),
@@ -82,6 +91,7 @@ TARGETS_SCHEMA = pa.schema(
     [
         ("sample_id", pa.string()),
         ("category", pa.string()),
+        ("image_digest", pa.string()),
         ("targets_2d", pa.list_(pa.float32())),
         ("chosen_plane", pa.list_(pa.int16())),
         ("chosen_candidate", pa.list_(pa.int16())),
@@ -90,7 +100,8 @@ TARGETS_SCHEMA = pa.schema(
     ]
 )
 SCHEMAS = {"mc": MC_SCHEMA, "filtered": FILTERED_SCHEMA, "targets": TARGETS_SCHEMA}
-VERSION = 2  # v2: filtered gained search_label_png
+VERSION = 3  # v2: filtered gained search_label_png; v3: every kind gained image_digest
+OLDEST_READABLE = 2  # read_artifact(oldest=...): what pph labels diff still compares
 
 
 class MCRows(NamedTuple):
@@ -146,18 +157,28 @@ def write_part(
     return path
 
 
-def read_artifact(directory: Path, kind: str) -> tuple[pa.Table, dict]:
-    """All parts of an artifact directory, concatenated and sorted by sample_id."""
+def read_artifact(directory: Path, kind: str, oldest: int = VERSION) -> tuple[pa.Table, dict]:
+    """All parts of an artifact directory, concatenated and sorted by sample_id. ``oldest``:
+    the oldest schema version accepted (:data:`OLDEST_READABLE` at most); an older part lacks
+    the columns added since (``image_digest`` before v3)."""
     directory = Path(directory)
     if not directory.is_dir():
         raise DataError(f"{directory}: artifact directory not found (run the stage that writes it)")
     parts = sorted(directory.glob("part-*.parquet"))
     if not parts:
         raise DataError(f"{directory}: no part-*.parquet files")
+    if not OLDEST_READABLE <= oldest <= VERSION:
+        raise ValueError(f"read_artifact: oldest {oldest} not in {OLDEST_READABLE}..{VERSION}")
     tables, extra = [], {}
     for path in parts:
-        table, extra = read_table(path, kind, VERSION, SCHEMAS[kind])
-        tables.append(table.select(SCHEMAS[kind].names))
+        table, extra = read_table(path, kind, tuple(range(oldest, VERSION + 1)))
+        names = [n for n in SCHEMAS[kind].names if n != "image_digest"
+                 or "image_digest" in table.schema.names]
+        check_columns(table, pa.schema([SCHEMAS[kind].field(n) for n in names]), str(path))
+        tables.append(table.select(names))
+    if len({tuple(t.schema.names) for t in tables}) > 1:
+        raise DataError(f"{directory}: parts of different schema versions (expected one run's "
+                        "parts); re-run the stage that writes it")
     table = pa.concat_tables(tables)
     order = pc.sort_indices(table, [("sample_id", "ascending")])
     return table.take(order), extra
@@ -223,7 +244,8 @@ def merge_shards(out: Path, kind: str, count: int, key: str) -> Path:
 
 
 def align(table: pa.Table, data: PreparedData, directory: Path) -> np.ndarray:
-    """Row index of every sample of ``data`` in ``table``; error if any is missing."""
+    """Row index of every sample of ``data`` in ``table``; DataError if any is missing or its
+    row was made from another image than ``data``'s."""
     ids = table.column("sample_id").to_pylist()
     where = {s: i for i, s in enumerate(ids)}
     missing = [s for s in data.sample_ids if s not in where]
@@ -232,7 +254,27 @@ def align(table: pa.Table, data: PreparedData, directory: Path) -> np.ndarray:
             f"{directory}: field sample_id: {len(missing)} unlabeled samples missing "
             f"(first {missing[0]}); re-run the stage that writes it"
         )
-    return np.asarray([where[s] for s in data.sample_ids], dtype=np.int64)
+    index = np.asarray([where[s] for s in data.sample_ids], dtype=np.int64)
+    stored = table.column("image_digest").take(pa.array(index)).to_pylist()
+    other = [i for i, (a, b) in enumerate(zip(stored, image_digests(data.images), strict=True))
+             if a != b]
+    if other:
+        raise DataError(
+            f"{directory}: field image_digest: {len(other)} of {len(data)} samples were made "
+            f"from other images than the prepared data given (first {data.sample_ids[other[0]]}"
+            "; the data was prepared with other settings?); re-run the stage that writes it "
+            "on this data"
+        )
+    return index
+
+
+def _digests_of_rows(sample_ids: list[str], data: PreparedData) -> list[str]:
+    """The image digest of each of ``sample_ids``, taken from ``data``'s samples."""
+    where = {s: i for i, s in enumerate(data.sample_ids)}
+    absent = [s for s in sample_ids if s not in where]
+    if absent:
+        raise ValueError(f"rows of samples not in the data given (first {absent[0]})")
+    return image_digests(data.images[[where[s] for s in sample_ids]])
 
 
 def local_to_global(
@@ -287,11 +329,12 @@ def _write(out: Path, kind: str, columns: dict[str, list], extra: dict,
 def _aligned_columns(
     directory: Path, kind: str, data: PreparedData, names: tuple[str, ...] | None = None
 ) -> dict[str, list]:
-    """Columns ``names`` (default: all but sample_id, category) of artifact ``kind``, rows of
+    """Columns ``names`` (default: all but sample_id, category, image_digest) of artifact
+    ``kind``, rows of
     ``data``'s samples; the other columns are never converted."""
     table, _ = read_artifact(directory, kind)
     index = pa.array(align(table, data, directory))
-    names = SCHEMAS[kind].names[2:] if names is None else names
+    names = SCHEMAS[kind].names[3:] if names is None else names
     return {name: table.column(name).take(index).to_pylist() for name in names}
 
 
@@ -312,11 +355,14 @@ def _per_keypoint(values: list, dim: int, dtype: type, column: str, data: Prepar
     return out
 
 
-def write_mc(out: Path, rows: MCRows, extra: dict, shard: Shard | None = None) -> Path:
-    """Write ``rows`` as the ``mc`` artifact ``out`` (or ``shard``'s staged part)."""
+def write_mc(out: Path, rows: MCRows, data: PreparedData, extra: dict,
+             shard: Shard | None = None) -> Path:
+    """Write ``rows``, made from ``data``'s images, as the ``mc`` artifact ``out`` (or
+    ``shard``'s staged part)."""
     columns = {
         "sample_id": rows.sample_ids,
         "category": rows.categories,
+        "image_digest": _digests_of_rows(rows.sample_ids, data),
         "keypoints_2d": [k.reshape(-1).astype(np.float32) for k in rows.keypoints_2d],
         "keypoints_3d": [k.reshape(-1).astype(np.float32) for k in rows.keypoints_3d],
         "labels_png": [encode_png(m) for m in rows.labels],
@@ -363,12 +409,14 @@ def read_mc(
     )
 
 
-def write_filtered(out: Path, rows: FilteredRows, extra: dict,
+def write_filtered(out: Path, rows: FilteredRows, data: PreparedData, extra: dict,
                    shard: Shard | None = None) -> Path:
-    """Write ``rows`` as the ``filtered`` artifact ``out`` (or ``shard``'s staged part)."""
+    """Write ``rows``, made from ``data``'s images, as the ``filtered`` artifact ``out`` (or
+    ``shard``'s staged part)."""
     columns = {
         "sample_id": rows.sample_ids,
         "category": rows.categories,
+        "image_digest": _digests_of_rows(rows.sample_ids, data),
         "pseudo_label_png": [encode_png(m) for m in rows.pseudo_labels],
         "search_label_png": [encode_png(m) for m in rows.search_labels],
         "direction": rows.direction.tolist(),
@@ -411,11 +459,14 @@ def read_filtered(
     )
 
 
-def write_targets(out: Path, rows: TargetRows, extra: dict, shard: Shard | None = None) -> Path:
-    """Write ``rows`` as the ``targets`` artifact ``out`` (or ``shard``'s staged part)."""
+def write_targets(out: Path, rows: TargetRows, data: PreparedData, extra: dict,
+                  shard: Shard | None = None) -> Path:
+    """Write ``rows``, made from ``data``'s images, as the ``targets`` artifact ``out`` (or
+    ``shard``'s staged part)."""
     columns = {
         "sample_id": rows.sample_ids,
         "category": rows.categories,
+        "image_digest": _digests_of_rows(rows.sample_ids, data),
         "targets_2d": [t.reshape(-1).astype(np.float32) for t in rows.targets],
         "chosen_plane": [c.astype(np.int16).tolist() for c in rows.chosen_plane],
         "chosen_candidate": [c.astype(np.int16).tolist() for c in rows.chosen_candidate],

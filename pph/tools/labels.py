@@ -21,7 +21,7 @@ import typer
 
 from pipeline.errors import DataError, UserError
 from pipeline.pseudo.diff import LabelsVersion, as_dict, diff_labels, format_table
-from pipeline.pseudo.io import read_artifact
+from pipeline.pseudo.io import OLDEST_READABLE, read_artifact
 from pph.options import user_errors
 
 app = typer.Typer(no_args_is_help=True)
@@ -56,7 +56,8 @@ def parse_spec(text: str, recursion: str, which: str) -> Spec:
 
 
 def _read_workspace(root: Path, spec: Spec) -> dict[str, pa.Table]:
-    return {kind: read_artifact(root / spec.recursion / kind, kind)[0] for kind in KINDS}
+    return {kind: read_artifact(root / spec.recursion / kind, kind, OLDEST_READABLE)[0]
+            for kind in KINDS}
 
 
 STAGE_OF = {"filtered": "filter", "targets": "search"}
@@ -86,7 +87,7 @@ def _read_revision(repo: Path, data_dir: PurePosixPath, spec: Spec) -> dict[str,
                                     f"in the local DVC cache nor on a remote ({exc}); try "
                                     "dvc fetch -A") from None
                 try:
-                    tables[kind] = read_artifact(local, kind)[0]
+                    tables[kind] = read_artifact(local, kind, OLDEST_READABLE)[0]
                 except DataError as exc:
                     raise DataError(str(exc).replace(str(local), where)) from None
     except (DvcException, SCMError) as exc:
