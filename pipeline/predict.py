@@ -50,7 +50,7 @@ from tqdm import tqdm
 from pipeline.data.pascal3d import (
     MAX_CROP_RATIO,
     CropWindow,
-    box_problem,
+    checked_window,
     crop_image,
     crop_window,
 )
@@ -142,11 +142,10 @@ def window_for(
     x0, y0, x1, y1 = (float(v) for v in box)
     if not (x1 > x0 and y1 > y0) or not all(math.isfinite(v) for v in (x0, y0, x1, y1)):
         raise UserError(f"bbox: expected x0,y0,x1,y1 with x1 > x0 and y1 > y0, got {list(box)}")
-    xywh = np.array([x0, y0, x1 - x0, y1 - y0])
-    problem = box_problem(xywh, enlarge, h, w)
+    window, problem = checked_window(np.array([x0, y0, x1 - x0, y1 - y0]), enlarge, size, h, w)
     if problem:
         raise UserError(f"bbox: {[x0, y0, x1, y1]} {problem}")
-    return crop_window(xywh, enlarge, size)
+    return window
 
 
 def check_options(

@@ -236,3 +236,13 @@ def test_image_digests_tell_every_pixel_apart():
         True, False, True, True, True]
     # the shape is digested too: the same bytes as one 32 x 8 image are another image
     assert image_digests(base[:1].reshape(1, 32, 8, 3)) != digests[:1]
+
+
+def test_a_current_part_without_image_digests_is_refused(tmp_path):
+    """A part that says v3 must hold the column v3 added (it is not taken for a v2 part)."""
+    table, extra = read_artifact(write_mc(tmp_path / "mc", mc_rows(), samples(ALL), {}), "mc")
+    write_table(tmp_path / "mc" / "part-00000.parquet", table.drop_columns(["image_digest"]),
+                "mc", 3, extra)
+    for oldest in (2, 3):
+        with pytest.raises(DataError, match="column image_digest: missing"):
+            read_artifact(tmp_path / "mc", "mc", oldest=oldest)

@@ -93,6 +93,7 @@ __all__ = [
     "Pascal3DScan",
     "c3dpo_box_visibility",
     "check_3d_frame",
+    "checked_window",
     "crop_image",
     "crop_window",
     "frame_offsets",
@@ -416,20 +417,23 @@ def crop_window(bbox: np.ndarray, enlarge: float, size: int) -> CropWindow:
 MAX_CROP_RATIO = 4
 
 
-def box_problem(bbox: np.ndarray, enlarge: float, height: int, width: int) -> str | None:
-    """Why the box ``[x, y, w, h]`` cannot crop an image of ``height x width``, as the end of a
-    sentence about the box: it lies outside the image, or its crop (``enlarge`` times its
-    longer side) is longer than :data:`MAX_CROP_RATIO` times the image's. None when usable."""
+def checked_window(
+    bbox: np.ndarray, enlarge: float, size: int, height: int, width: int
+) -> tuple[CropWindow, str | None]:
+    """:func:`crop_window` of the box ``[x, y, w, h]`` in an image of ``height x width``, and
+    why the box cannot crop that image (None when it can), as the end of a sentence about the
+    box: it lies outside the image, or its crop is longer than :data:`MAX_CROP_RATIO` times
+    the image's longer side."""
+    window = crop_window(bbox, enlarge, size)
     x, y, w, h = (float(v) for v in bbox)
     if x + w <= 0 or y + h <= 0 or x >= width or y >= height:
-        return f"lies outside the {width} x {height} image; expected a box that overlaps it"
-    side = crop_window(bbox, enlarge, 1).side
-    if side > MAX_CROP_RATIO * max(height, width):
-        return (
-            f"with enlarge {enlarge} asks for a crop of side {side} px; expected at most "
+        return window, f"lies outside the {width} x {height} image; expected a box that overlaps it"
+    if window.side > MAX_CROP_RATIO * max(height, width):
+        return window, (
+            f"with enlarge {enlarge} asks for a crop of side {window.side} px; expected at most "
             f"{MAX_CROP_RATIO}x the {width} x {height} image's longer side"
         )
-    return None
+    return window, None
 
 
 def crop_image(image: np.ndarray, window: CropWindow) -> np.ndarray:
@@ -812,10 +816,9 @@ def _class_records(
     for row, s in enumerate(samples):
         where = f"{scan.path}: entry {s.index}"
         source = _read_image(s.image, where, s.rel)
-        problem = box_problem(s.bbox, enlarge, *source.shape[:2])
+        window, problem = checked_window(s.bbox, enlarge, size, *source.shape[:2])
         if problem:
             raise DataError(f"{where}: field p3d_info.bbox: {s.bbox.tolist()} {problem}")
-        window = crop_window(s.bbox, enlarge, size)
         images[row] = crop_image(source, window)
         defined = s.kp_defined
         src2 = s.kp_loc

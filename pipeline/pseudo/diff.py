@@ -57,7 +57,7 @@ from pipeline import UNCERTAIN
 from pipeline.data.parquet import check_columns
 from pipeline.data.png import decode_png
 from pipeline.errors import DataError, UserError
-from pipeline.pseudo.io import FILTERED_SCHEMA, TARGETS_SCHEMA
+from pipeline.pseudo.io import V2_SCHEMAS
 
 JSON_SCHEMA = "pph.labels_diff"
 JSON_VERSION = 1
@@ -125,12 +125,6 @@ class _Rows(NamedTuple):
     digests: np.ndarray | None  # (N,) str image digests; None: written before them (v2)
 
 
-# the columns compared: every artifact column but image_digest, which versions written
-# before it (schema v2) lack
-_COMPARED = tuple(pa.schema([f for f in schema if f.name != "image_digest"])
-                  for schema in (FILTERED_SCHEMA, TARGETS_SCHEMA))
-
-
 def _check_table(table: pa.Table, schema: pa.Schema, where: str) -> pa.Table:
     """``table`` restricted to ``schema``'s columns (and ``image_digest`` where it has one),
     sorted by sample_id, without nulls."""
@@ -146,8 +140,9 @@ def _check_table(table: pa.Table, schema: pa.Schema, where: str) -> pa.Table:
 
 def _rows(version: LabelsVersion) -> _Rows:
     name = version.name
-    filtered = _check_table(version.filtered, _COMPARED[0], f"{name}: filtered")
-    targets = _check_table(version.targets, _COMPARED[1], f"{name}: targets")
+    # the columns compared are those of schema v2: image_digest is counted apart, where present
+    filtered = _check_table(version.filtered, V2_SCHEMAS["filtered"], f"{name}: filtered")
+    targets = _check_table(version.targets, V2_SCHEMAS["targets"], f"{name}: targets")
     ids = np.asarray(filtered.column("sample_id").to_pylist(), dtype=str)
     if len(ids) > 1 and (dup := ids[1:][ids[1:] == ids[:-1]]).size:
         raise DataError(f"{name}: filtered: column sample_id: duplicate {dup[0]!r}")

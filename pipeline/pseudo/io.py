@@ -102,6 +102,11 @@ TARGETS_SCHEMA = pa.schema(
 SCHEMAS = {"mc": MC_SCHEMA, "filtered": FILTERED_SCHEMA, "targets": TARGETS_SCHEMA}
 VERSION = 3  # v2: filtered gained search_label_png; v3: every kind gained image_digest
 OLDEST_READABLE = 2  # read_artifact(oldest=...): what pph labels diff still compares
+#: The columns of each kind at schema v2 (before image_digest).
+V2_SCHEMAS = {
+    kind: pa.schema([f for f in schema if f.name != "image_digest"])
+    for kind, schema in SCHEMAS.items()
+}
 
 
 class MCRows(NamedTuple):
@@ -159,8 +164,8 @@ def write_part(
 
 def read_artifact(directory: Path, kind: str, oldest: int = VERSION) -> tuple[pa.Table, dict]:
     """All parts of an artifact directory, concatenated and sorted by sample_id. ``oldest``:
-    the oldest schema version accepted (:data:`OLDEST_READABLE` at most); an older part lacks
-    the columns added since (``image_digest`` before v3)."""
+    the oldest schema version accepted (:data:`OLDEST_READABLE` at most); a v2 part has the
+    columns of :data:`V2_SCHEMAS` (no ``image_digest``)."""
     directory = Path(directory)
     if not directory.is_dir():
         raise DataError(f"{directory}: artifact directory not found (run the stage that writes it)")
@@ -172,10 +177,10 @@ def read_artifact(directory: Path, kind: str, oldest: int = VERSION) -> tuple[pa
     tables, extra = [], {}
     for path in parts:
         table, extra = read_table(path, kind, tuple(range(oldest, VERSION + 1)))
-        names = [n for n in SCHEMAS[kind].names if n != "image_digest"
-                 or "image_digest" in table.schema.names]
-        check_columns(table, pa.schema([SCHEMAS[kind].field(n) for n in names]), str(path))
-        tables.append(table.select(names))
+        version = int(table.schema.metadata[b"pph.schema_version"])
+        schema = SCHEMAS[kind] if version == VERSION else V2_SCHEMAS[kind]
+        check_columns(table, schema, str(path))
+        tables.append(table.select(schema.names))
     if len({tuple(t.schema.names) for t in tables}) > 1:
         raise DataError(f"{directory}: parts of different schema versions (expected one run's "
                         "parts); re-run the stage that writes it")
