@@ -9,7 +9,8 @@ workspace's; image size, steps and sample counts are this benchmark's own), in s
   run of ``LONG`` and of ``SHORT`` steps over their difference, so start-up does not count.
 * **bytes**: the SHA-256 of the trained checkpoint when the stage runs pinned, lifted, lifted
   with each of torch's capabilities this CPU offers, and pinned with a shell that asks for
-  other kernels (the pin must win), and of an MC-dropout ``infer`` run of the pinned model;
+  other kernels (the pin must win), and of an MC-dropout ``infer`` run of the pinned model (a
+  capability above the CPU's is listed as not run: forced, it dies of an illegal instruction);
   with ``--emulate CPU[,CPU...]`` (``qemu-x86_64 -cpu CPU``, e.g. ``Haswell-v4`` (Intel) or
   ``EPYC-Rome`` (AMD): CPUs without AVX-512) both also pinned on each emulated CPU.
 
@@ -162,8 +163,29 @@ def cost(tmp: Path, data: Path, repeats: int) -> dict:
     }
 
 
-def digests(tmp: Path, data: Path, emulate: str | None) -> dict[str, str]:
-    """Checkpoint hash of a 2-step run (small images, batch 4) in each setting."""
+def native_capability() -> str:
+    """The ATen capability torch picks for this CPU when nothing caps it (``AVX2``, ...)."""
+    return subprocess.run(
+        [sys.executable, "-c", "import torch; print(torch.backends.cpu.get_cpu_capability())"],
+        env=stage_env("native"),
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
+
+
+def runnable_capabilities(native: str) -> tuple[str, ...]:
+    """The :data:`CAPABILITIES` up to ``native``: torch runs a forced capability the CPU lacks
+    (``ATEN_CPU_CAPABILITY=avx512`` on an AVX2-only CPU) and dies of an illegal instruction."""
+    names = [c.lower() for c in CAPABILITIES]
+    if native.lower() not in names:  # a name this list does not know: force none
+        return ()
+    return CAPABILITIES[: names.index(native.lower()) + 1]
+
+
+def digests(tmp: Path, data: Path, emulate: str | None, native: str) -> dict[str, str | None]:
+    """Checkpoint hash of a 2-step run (small images, batch 4) in each setting; None for a
+    forced capability above the CPU's ``native`` one (not run)."""
 
     def run(tag: str, mode: str, extra: dict[str, str] | None = None, wrapper=()) -> str:
         return train(tmp, data, tag, 2, DIGEST_SIZE, 4, stage_env(mode, extra), wrapper)[1]
@@ -172,9 +194,10 @@ def digests(tmp: Path, data: Path, emulate: str | None) -> dict[str, str]:
     model = tmp / "pinned" / "model.pt"
     out["infer, pinned"] = infer(tmp, data, model, "infer-pinned", stage_env("avx2"))
     out["native"] = run("native", "native")
+    runnable = runnable_capabilities(native)
     for cap in CAPABILITIES:
-        out[f"native, ATEN_CPU_CAPABILITY={cap}"] = run(
-            f"cap-{cap}", "native", {"ATEN_CPU_CAPABILITY": cap}
+        out[f"native, ATEN_CPU_CAPABILITY={cap}"] = (
+            run(f"cap-{cap}", "native", {"ATEN_CPU_CAPABILITY": cap}) if cap in runnable else None
         )
     shell = {"ATEN_CPU_CAPABILITY": "avx512", "MKL_CBWR": "AUTO", "ONEDNN_MAX_CPU_ISA": "ALL"}
     out["pinned, shell asks for AVX-512"] = run("pinned-shell", "avx2", shell)
@@ -198,21 +221,15 @@ def run(quick: bool = False, repeats: int = 3, emulate: str | None = None) -> di
         tmp = Path(name)
         params, source = committed_params((tmp / SETTINGS).parent)
         small = prepare(tmp / "s32", params, DIGEST_SIZE)
-        hashes = digests(tmp, small, emulate)
+        native = native_capability()
+        hashes = digests(tmp, small, emulate, native)
         data = prepare(tmp / "s64", params, 64)
         timing = cost(tmp, data, 1 if quick else repeats)
-    native_capability = subprocess.run(
-        [sys.executable, "-c", "import torch; print(torch.backends.cpu.get_cpu_capability())"],
-        env=stage_env("native"),
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout.strip()
     return {
         "benchmark": "numerics",
         "settings": {"params": source, "steps": [SHORT, LONG], "data": list(DATA_SETS)},
         "cpu": cpu_name(),
-        "torch_native_capability": native_capability,
+        "torch_native_capability": native,
         "digests": hashes,
         "pinned_matches": sorted(k for k, v in hashes.items() if v == hashes["pinned"]),
         "infer_pinned_matches": sorted(
@@ -227,6 +244,9 @@ def show(result: dict) -> None:
     hashes = result["digests"]
     print(f"  CPU: {result['cpu']} (torch native capability {result['torch_native_capability']})")
     for key, value in hashes.items():
+        if value is None:
+            print(f"  {key:42s} not run: the CPU lacks it")
+            continue
         same = "= pinned" if value in (hashes["pinned"], hashes["infer, pinned"]) else ""
         print(f"  {key:42s} {value[:16]} {same}")
     med = result["median_seconds_per_step"]

@@ -52,11 +52,16 @@ def command(
         metrics = filter_metrics(filtered, mc_rows, unlabeled, hulls)
         write_metrics(metrics_out, metrics)
         certain = metrics["certain_fraction"]["mean"]
-        accuracy = metrics.get("certain_accuracy", {}).get("mean")
+        accuracy = ""
+        if "certain_accuracy" in metrics:  # ground truth known (synthetic data)
+            keys = ("certain_accuracy", "object_certain_accuracy")
+            pooled, on_object = (  # None: no certain pixel to score
+                "-" if metrics[k]["mean"] is None else f"{metrics[k]['mean']:.1%}" for k in keys
+            )
+            accuracy = f", certain-pixel accuracy {pooled} (on the object {on_object})"
         typer.echo(
-            f"{recursion}: pseudo-labels for {len(unlabeled)} samples, certain {certain:.1%}, "
-            f"certain-pixel accuracy {accuracy if accuracy is None else f'{accuracy:.1%}'}; "
-            f"depth reversed for {np.mean(filtered.direction < 0):.1%}"
+            f"{recursion}: pseudo-labels for {len(unlabeled)} samples, certain {certain:.1%}"
+            f"{accuracy}; depth reversed for {np.mean(filtered.direction < 0):.1%}"
         )
 
     def filter_part(shard: distributed.Shard) -> None:

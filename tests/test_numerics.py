@@ -145,3 +145,20 @@ def test_stage_processes_run_opencv_at_avx2_without_warnings():
     dispatched = res.stdout.split()
     above = dispatched[dispatched.index("*AVX2") + 1 :]
     assert all(group.endswith("?") for group in above), res.stdout
+
+
+@pytest.mark.parametrize(
+    ("native", "forced"),
+    [
+        ("AVX512", ("default", "avx2", "avx512")),
+        ("AVX2", ("default", "avx2")),  # an AMD EPYC of family 25 model 1 (no AVX-512)
+        ("DEFAULT", ("default",)),
+        ("ZVECTOR", ()),  # a capability the benchmark does not know: force none
+    ],
+)
+def test_the_numerics_benchmark_forces_only_capabilities_the_cpu_has(native, forced):
+    """Forced above the CPU's own (``ATEN_CPU_CAPABILITY=avx512`` on an AVX2-only CPU), torch
+    takes it and the stage dies of an illegal instruction (exit -4, seen on such a CPU)."""
+    from benchmarks.bench_numerics import runnable_capabilities
+
+    assert runnable_capabilities(native) == forced

@@ -34,17 +34,32 @@ def _agg(values: np.ndarray, categories: list[str]) -> dict:
 
 
 def label_quality(pseudo: np.ndarray, gt: np.ndarray | None, categories: list[str]) -> dict:
-    """``pseudo``/``gt`` ``(N, H, W)`` uint8 -> certain fraction and certain-pixel accuracy."""
+    """``pseudo``/``gt`` ``(N, H, W)`` uint8 -> certain fraction and certain-pixel accuracy.
+
+    With ``gt``, the same two per ground-truth region: ``object_*`` over the pixels whose true
+    class is a plane, ``background_*`` over the rest. The pooled accuracy mixes the two at the
+    recursion's certain shares (background labels are the many, and the right ones), so it can
+    fall while both regions' accuracies rise, as the object's certain share grows.
+    """
     certain = pseudo != UNCERTAIN
     out = {"certain_fraction": _agg(certain.reshape(len(pseudo), -1).mean(1), categories)}
     if gt is not None:
         correct = (pseudo == gt) & certain
-        n_cert = certain.reshape(len(pseudo), -1).sum(1)
-        acc = np.where(
-            n_cert > 0, correct.reshape(len(pseudo), -1).sum(1) / np.maximum(n_cert, 1), np.nan
-        )
-        out["certain_accuracy"] = _agg(acc, categories)
+        out["certain_accuracy"] = _agg(_share(correct, certain), categories)
+        for name, region in (("object", gt != 0), ("background", gt == 0)):
+            out[f"{name}_certain_fraction"] = _agg(_share(certain & region, region), categories)
+            out[f"{name}_certain_accuracy"] = _agg(
+                _share(correct & region, certain & region), categories
+            )
     return out
+
+
+def _share(part: np.ndarray, whole: np.ndarray) -> np.ndarray:
+    """Per sample ``|part| / |whole|`` of ``(N, H, W)`` masks (``part`` within ``whole``); NaN
+    where ``whole`` is empty."""
+    n_part = part.reshape(len(part), -1).sum(1)
+    n_whole = whole.reshape(len(whole), -1).sum(1)
+    return np.where(n_whole > 0, n_part / np.maximum(n_whole, 1), np.nan)
 
 
 def true_direction(keypoints_3d: list[np.ndarray], gt_3d: list[np.ndarray]) -> np.ndarray:
@@ -113,6 +128,10 @@ def filter_metrics(filtered: FilteredRows, mc: MCRows, data: PreparedData, hulls
     quality["units"] = {
         "certain_fraction": "fraction of pixels (0-1)",
         "certain_accuracy": "fraction of certain pixels (0-1)",
+        "object_certain_fraction": "fraction of the true object's pixels (0-1)",
+        "object_certain_accuracy": "fraction of certain pixels on the true object (0-1)",
+        "background_certain_fraction": "fraction of the true background's pixels (0-1)",
+        "background_certain_accuracy": "fraction of certain pixels on the true background (0-1)",
         "mc_certain_fraction": "fraction of pixels (0-1)",
         "reversed_fraction": "fraction of samples (0-1)",
         "direction_accuracy": "fraction of samples (0-1)",

@@ -83,6 +83,9 @@ def curves(run: dict[str, dict]) -> dict[str, Any]:
     for key, stage, field in (
         ("certain_fraction", "filter", "certain_fraction"),
         ("certain_accuracy", "filter", "certain_accuracy"),
+        ("object_certain_fraction", "filter", "object_certain_fraction"),
+        ("object_certain_accuracy", "filter", "object_certain_accuracy"),
+        ("background_certain_accuracy", "filter", "background_certain_accuracy"),
         ("direction_accuracy", "filter", "direction_accuracy"),
         ("moved_fraction", "search", "moved_fraction"),
         ("target_error_before_px", "search", "error_before_px"),
@@ -423,12 +426,17 @@ def _pseudo_tables(s: dict) -> list[str]:
             ("pseudo", "certain_fraction", "certain px", True),
             ("pseudo", "certain_accuracy", "certain-px acc.", True),
             ("pseudo", "correct_certain_fraction", "correct certain px", True),
+            ("pseudo", "object_certain_fraction", "object px certain", True),
+            ("pseudo", "object_certain_accuracy", "object acc.", True),
             ("pseudo", "direction_accuracy", "depth dir. acc.", True),
             ("pseudo", "moved_fraction", "kp moved", True),
             ("pseudo", "target_error_before_px", "target err before", False),
             ("pseudo", "target_error_after_px", "target err after", False)]
     lines = ["Model metrics are those of recursion rK's model on the unlabeled samples; the "
-             "pseudo-label columns describe the labels made *for* rK from model r(K-1).", "",
+             "pseudo-label columns describe the labels made *for* rK from model r(K-1). "
+             "\"object px certain\" and \"object acc.\": the certain share and the "
+             "certain-pixel accuracy on the true object's pixels (runs made before the filter "
+             "reported them show –).", "",
              "| run | recursion | " + " | ".join(c[2] for c in cols) + " |",
              "|---|---|" + "---|" * len(cols)]
     for name, c in s["runs"].items():

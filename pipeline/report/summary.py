@@ -110,6 +110,11 @@ def summary_markdown(heading: str, results: dict[str, dict | None], pseudo: dict
         "",
         "## Pseudo-labels per recursion",
         "",
+        "On the unlabeled training samples, against their ground truth. Certain-pixel accuracy "
+        "pooled over all certain pixels, then on the true object (its planes) and on the true "
+        "background; \"object px certain\" is the share of the object's pixels with a certain "
+        "label. 2D errors of the search's targets before and after it, in source-image pixels.",
+        "",
         pseudo_table(pseudo),
         "",
         "![metrics against recursion](galleries/recursions.png)",

@@ -66,10 +66,14 @@ def per_category_table(results: dict[str, dict], metric: str, split: str = "test
 
 def pseudo_table(pseudo: dict[str, dict]) -> str:
     """Pseudo-label quality per recursion (filter and search metrics, category means); 2D
-    errors in source-image pixels like the metric tables."""
+    errors in source-image pixels like the metric tables. The certain-pixel accuracy also per
+    true region (object: the planes; background), whose mix the pooled figure follows."""
     cols = [
         ("filter", "certain_fraction", "certain px"),
         ("filter", "certain_accuracy", "certain-px acc."),
+        ("filter", "object_certain_fraction", "object px certain"),
+        ("filter", "object_certain_accuracy", "object acc."),
+        ("filter", "background_certain_accuracy", "background acc."),
         ("search", "moved_fraction", "moved kp"),
         ("search", "error_before_px", "2D err before (px)"),
         ("search", "error_after_px", "2D err after (px)"),
