@@ -644,3 +644,25 @@ def test_throughput_section_quotes_both_benchmarks():
     assert "110.0 s (goal 120 s: met); per stage, s: infer 20.0, train 90.0." in text
     missing = throughput_markdown(None, None)
     assert "benchmarks.bench_train" in missing and "benchmarks.bench_recursion" in missing
+
+
+def test_pseudo_table_shows_the_object_columns_where_a_run_has_them():
+    """Runs made before the filter reported the object's share keep records without those
+    keys (curves leaves them out); their rows show – and the others' show the figures."""
+    from pipeline.report.study import _pseudo_tables
+
+    old = _run([16.0, 15.0], [12.0, 11.0])
+    new = _run([16.0, 15.0], [12.0, 11.0])
+    new["r1"]["filter"].update(object_certain_fraction=_metric(0.25),
+                               object_certain_accuracy=_metric(0.4),
+                               background_certain_accuracy=_metric(0.99))
+    digests = _digests({"old": old, "new": new})
+    assert "object_certain_accuracy" not in digests["old"]["pseudo"]
+    assert digests["new"]["pseudo"]["object_certain_accuracy"] == [None, 0.4]
+    lines = _pseudo_tables({"runs": digests})
+    header = next(line for line in lines if line.startswith("| run |")).split("|")
+    rows = {line.split("|")[1].strip(): dict(zip(header, line.split("|"), strict=True))
+            for line in lines if "| r1 |" in line}
+    assert rows["new"][" object acc. "].strip() == "40.0%"
+    assert rows["new"][" object px certain "].strip() == "25.0%"
+    assert rows["old"][" object acc. "].strip() == "–"

@@ -68,6 +68,9 @@ def _mean(d: dict | None, *path: str) -> float | None:
     return None if d is None else float(d)
 
 
+REGION_KEYS = ("object_certain_fraction", "object_certain_accuracy", "background_certain_accuracy")
+
+
 def curves(run: dict[str, dict]) -> dict[str, Any]:
     """Per-recursion means of one run: test metrics, unlabeled-train metrics, pseudo-labels.
 
@@ -92,6 +95,9 @@ def curves(run: dict[str, dict]) -> dict[str, Any]:
         ("target_error_after_px", "search", "error_after_px"),
     ):
         out["pseudo"][key] = [_mean(run[r].get(stage), field) for r in order]
+    for key in REGION_KEYS:  # reported by the filter since d7de0b8: absent from older runs
+        if all(v is None for v in out["pseudo"][key]):
+            del out["pseudo"][key]
     # correctly labeled certain pixels as a share of all pixels (product of the two means)
     out["pseudo"]["correct_certain_fraction"] = [
         None if f is None or a is None else f * a
@@ -445,7 +451,8 @@ def _pseudo_tables(s: dict) -> list[str]:
         for i, r in enumerate(c["recursions"]):
             vals = []
             for part, key, _, pct in cols:
-                v = c[part][key][i]
+                # a record of its means only, kept from before a column existed, lacks it
+                v = c[part].get(key, [None] * len(c["recursions"]))[i]
                 vals.append(_f(v, pct=pct, digits=3 if key == "miou" else 2))
             lines.append(f"| {name} | {r} | " + " | ".join(vals) + " |")
     return lines
