@@ -43,23 +43,31 @@ def label_quality(pseudo: np.ndarray, gt: np.ndarray | None, categories: list[st
     """
     certain = pseudo != UNCERTAIN
     out = {"certain_fraction": _agg(certain.reshape(len(pseudo), -1).mean(1), categories)}
-    if gt is not None:
-        correct = (pseudo == gt) & certain
-        out["certain_accuracy"] = _agg(_share(correct, certain), categories)
-        for name, region in (("object", gt != 0), ("background", gt == 0)):
-            out[f"{name}_certain_fraction"] = _agg(_share(certain & region, region), categories)
-            out[f"{name}_certain_accuracy"] = _agg(
-                _share(correct & region, certain & region), categories
-            )
+    if gt is None:
+        return out
+    correct = (pseudo == gt) & certain
+    on_object = gt != 0
+    # per-sample counts; the background's are the totals less the object's
+    n_cert, n_right = _count(certain), _count(correct)
+    n_obj = _count(on_object)
+    n_obj_cert, n_obj_right = _count(certain & on_object), _count(correct & on_object)
+    n_bg = certain[0].size - n_obj
+    n_bg_cert, n_bg_right = n_cert - n_obj_cert, n_right - n_obj_right
+    for key, part, whole in (
+        ("certain_accuracy", n_right, n_cert),
+        ("object_certain_fraction", n_obj_cert, n_obj),
+        ("object_certain_accuracy", n_obj_right, n_obj_cert),
+        ("background_certain_fraction", n_bg_cert, n_bg),
+        ("background_certain_accuracy", n_bg_right, n_bg_cert),
+    ):
+        share = np.where(whole > 0, part / np.maximum(whole, 1), np.nan)  # NaN: nothing to score
+        out[key] = _agg(share, categories)
     return out
 
 
-def _share(part: np.ndarray, whole: np.ndarray) -> np.ndarray:
-    """Per sample ``|part| / |whole|`` of ``(N, H, W)`` masks (``part`` within ``whole``); NaN
-    where ``whole`` is empty."""
-    n_part = part.reshape(len(part), -1).sum(1)
-    n_whole = whole.reshape(len(whole), -1).sum(1)
-    return np.where(n_whole > 0, n_part / np.maximum(n_whole, 1), np.nan)
+def _count(mask: np.ndarray) -> np.ndarray:
+    """Per-sample number of set pixels of an ``(N, H, W)`` mask."""
+    return mask.reshape(len(mask), -1).sum(1)
 
 
 def true_direction(keypoints_3d: list[np.ndarray], gt_3d: list[np.ndarray]) -> np.ndarray:

@@ -86,9 +86,7 @@ def curves(run: dict[str, dict]) -> dict[str, Any]:
     for key, stage, field in (
         ("certain_fraction", "filter", "certain_fraction"),
         ("certain_accuracy", "filter", "certain_accuracy"),
-        ("object_certain_fraction", "filter", "object_certain_fraction"),
-        ("object_certain_accuracy", "filter", "object_certain_accuracy"),
-        ("background_certain_accuracy", "filter", "background_certain_accuracy"),
+        *((key, "filter", key) for key in REGION_KEYS),
         ("direction_accuracy", "filter", "direction_accuracy"),
         ("moved_fraction", "search", "moved_fraction"),
         ("target_error_before_px", "search", "error_before_px"),
