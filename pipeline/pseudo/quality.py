@@ -42,16 +42,18 @@ def label_quality(pseudo: np.ndarray, gt: np.ndarray | None, categories: list[st
     fall while both regions' accuracies rise, as the object's certain share grows.
     """
     certain = pseudo != UNCERTAIN
-    out = {"certain_fraction": _agg(certain.reshape(len(pseudo), -1).mean(1), categories)}
+    n_px = pseudo[0].size  # pixels per sample
+    n_cert = _count(certain)
+    out = {"certain_fraction": _agg(n_cert / n_px, categories)}
     if gt is None:
         return out
     correct = (pseudo == gt) & certain
     on_object = gt != 0
     # per-sample counts; the background's are the totals less the object's
-    n_cert, n_right = _count(certain), _count(correct)
+    n_right = _count(correct)
     n_obj = _count(on_object)
     n_obj_cert, n_obj_right = _count(certain & on_object), _count(correct & on_object)
-    n_bg = certain[0].size - n_obj
+    n_bg = n_px - n_obj
     n_bg_cert, n_bg_right = n_cert - n_obj_cert, n_right - n_obj_right
     for key, part, whole in (
         ("certain_accuracy", n_right, n_cert),
