@@ -1,22 +1,44 @@
-# Set-up and entry points. `.venv` is created on demand; torch is pinned (see requirements-pinned.txt).
+# Set-up and entry points. `.venv` is created on demand and gets requirements.lock, the whole
+# environment with hashes (`make lock` regenerates it from pyproject.toml and
+# requirements-pinned.txt). INSTALL=ranges installs pyproject.toml's ranges instead (another
+# Python, a CUDA build of torch: README, "Reproducible numerics").
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 PROFILE ?= default
-STAMP := $(VENV)/.installed
+INSTALL ?= locked
+STAMP := $(VENV)/.installed-$(INSTALL)
+LOCK := requirements.lock
+# where the lock's torch (the CPU build) lies; pip's own configuration may name it too
+WHEELS ?= /opt/wheels
 
-.PHONY: setup test repro check-repro bench lint clean-venv
+.PHONY: setup test repro check-repro bench lint clean-venv lock check-lock
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
-$(STAMP): $(BIN)/python pyproject.toml requirements-pinned.txt
-	$(BIN)/pip install --quiet -r requirements-pinned.txt
-	$(BIN)/pip install --quiet -c requirements-pinned.txt -e '.[dev]'
+$(STAMP): $(BIN)/python pyproject.toml $(LOCK)
+ifeq ($(INSTALL),locked)
+	$(BIN)/pip install --quiet --require-hashes --find-links $(WHEELS) -r $(LOCK)
+	$(BIN)/pip install --quiet --no-deps -e .
+else ifeq ($(INSTALL),ranges)
+	$(BIN)/pip install --quiet -e '.[dev]'
+else
+	$(error INSTALL=$(INSTALL): expected locked or ranges)
+endif
 	touch $(STAMP)
 
 setup: $(STAMP)
+
+# `make lock`: resolve pyproject.toml (every extra) under requirements-pinned.txt again, keeping
+# the locked versions the ranges still admit (UPGRADE=1: the newest); commit the result.
+# `make check-lock` (CI, and tests/test_lock.py) fails in one line when it was not rerun.
+lock: $(STAMP)
+	$(BIN)/python -m pph.tools.lock compile --find-links $(WHEELS) $(if $(UPGRADE),--upgrade)
+
+check-lock:
+	$(PYTHON) -m pph.tools.lock check
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
