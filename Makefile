@@ -45,9 +45,12 @@ test: $(STAMP)
 
 # `make repro` runs the DAG on params.yaml (the default profile); `make repro PROFILE=tiny`
 # runs it as a DVC experiment with profiles/tiny.yaml's values (dvc exp run -S ...).
+# The default profile's run records its environment (Python, requirements.lock's digest) in
+# reports/environment.json, no DVC stage's file, which `pph reproduce` compares with its own.
 # Then the artifacts are pushed to the default DVC remote (a local directory, see README).
 repro: $(STAMP)
 	PATH=$(abspath $(BIN)):$$PATH $(BIN)/python -m pph.tools.profile $(PROFILE)
+	if [ "$(PROFILE)" = default ]; then $(BIN)/python -m pph.tools.lock record; fi
 	PATH=$(abspath $(BIN)):$$PATH $(BIN)/dvc push -q
 
 # `make check-repro`: `make repro`, then fail unless every committed metric figure and every

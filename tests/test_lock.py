@@ -15,6 +15,7 @@ from pph.tools.environment import (
     LOCK,
     PINS,
     PYPROJECT,
+    RECORD,
     describe_environment,
     environment_differences,
     environment_record,
@@ -133,6 +134,18 @@ def test_the_committed_lock_holds_torchs_cpu_wheel_and_a_hash_for_every_package(
     for i, line in enumerate(lines):
         if "==" in line and not line.startswith("#"):
             assert line.endswith(" \\") and lines[i + 1].strip().startswith("--hash=sha256:")
+
+
+def test_the_committed_results_name_the_committed_lock():
+    """reports/environment.json records the lock that made the results: after `make lock`,
+    `make repro` rewrites it (and must reproduce the results) before both are committed."""
+    record = json.loads((ROOT / RECORD).read_text())
+    lock_sha = hashlib.sha256((ROOT / LOCK).read_text().encode()).hexdigest()
+    if record.get("lock_sha256") != lock_sha:
+        pytest.fail(
+            f"{RECORD}: made with another {LOCK} than this one; run `make repro` and commit both",
+            pytrace=False,
+        )
 
 
 def test_uv_command_targets_linux_x86_64_cpython_311_with_every_extra():

@@ -20,6 +20,8 @@ from pipeline.report.reproduce import (
     outside_tolerance,
     seed_sigmas,
 )
+from pph.tools.environment import LOCK as REQUIREMENTS_LOCK
+from pph.tools.environment import RECORD, environment_record, installed_versions, lock_pins
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -195,3 +197,52 @@ def test_reproduce_says_when_only_the_locked_code_changed(committed_repo):
         "dvc.lock dependency pipeline/x.py: changed for 2 stage(s) (evaluate_r0, evaluate_r1)"
         in res.stdout
     )
+
+
+def _commit_environment(repo: Path, lock_text: str, **record_changes) -> None:
+    """Commit a requirements.lock and the reports/environment.json of a run made with it."""
+    (repo / REQUIREMENTS_LOCK).write_text(lock_text)
+    record = environment_record(lock_text, lock_pins(lock_text))  # as if installed as locked
+    record.update(record_changes)
+    (repo / RECORD).write_text(json.dumps(record, indent=2) + "\n")
+    for cmd in (
+        ("add", "-A"),
+        ("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "env"),
+    ):
+        assert _sh("git", *cmd, cwd=repo).returncode == 0
+
+
+def test_reproduce_says_first_when_the_environment_is_not_recorded(committed_repo):
+    res = _reproduce(committed_repo)
+    assert res.returncode == 0
+    assert res.stdout.splitlines()[0].startswith("environment: not recorded at HEAD")
+
+
+def test_reproduce_says_first_that_a_package_is_at_another_version(committed_repo):
+    here = installed_versions()
+    same = f"pyyaml=={here['pyyaml']} \\\n    --hash=sha256:00\ntyper=={here['typer']} \\\n"
+    _commit_environment(committed_repo, same)
+    res = _reproduce(committed_repo)
+    assert res.returncode == 0, res.stdout + res.stderr
+    lines = res.stdout.splitlines()
+    assert lines[0].startswith("environment: the one that made HEAD's results")
+    assert lines[1].startswith("reproduced: 2 committed result files")
+
+    _commit_environment(committed_repo, same.replace(f"pyyaml=={here['pyyaml']}", "pyyaml==0.1"))
+    for args in ((), ("--tolerance", "2")):
+        res = _reproduce(committed_repo, *args)
+        assert res.returncode == 0, res.stdout + res.stderr  # the results still match
+        assert res.stdout.splitlines()[0] == (
+            "environment DIFFERS from the one that made HEAD's results: "
+            f"pyyaml {here['pyyaml']} (made with 0.1); what moved may come from that, not "
+            "from the code (`make setup` installs requirements.lock)"
+        )
+
+
+def test_reproduce_does_not_compare_the_environment_record_as_a_result(committed_repo):
+    """`make repro` rewrites reports/environment.json for the environment it ran in."""
+    _commit_environment(committed_repo, "pyyaml==0.1 \\\n", python="2.7.18")
+    (committed_repo / RECORD).write_text('{"python": "3.99"}\n')
+    res = _reproduce(committed_repo)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "python " in res.stdout.splitlines()[0] and "(made with 2.7.18)" in res.stdout

@@ -9,6 +9,11 @@ Compares the workspace with git revision ``--rev`` (default ``HEAD``), after ``d
 * ``--tolerance K``: where bytes cannot match (a GPU, another CPU architecture), each test-split
   mean of each recursion must lie within ``K`` seed standard deviations of the committed value;
   the deviations are the benchmark's measured seed spread (``reports/benchmark.json``).
+
+Either way the first line says whether this is the environment that made the committed results
+(``reports/environment.json`` at ``--rev``: its Python and ``requirements.lock``'s digest;
+:mod:`pph.tools.environment`), so a moved figure can be told from a changed environment. That
+file is not compared as a result: ``make repro`` rewrites it for the environment it ran in.
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ from pipeline.report.reproduce import (
     seed_sigmas,
 )
 from pph.options import user_errors
+from pph.tools import environment as env
 
 LOCK = "dvc.lock"
 SPREAD_FILE = "reports/benchmark.json"
@@ -47,6 +53,22 @@ def _committed(rev: str, path: str) -> str:
     if res.returncode != 0:
         raise UserError(f"{path}: not in git revision {rev} ({res.stderr.strip()})")
     return res.stdout
+
+
+def _at(rev: str, path: str) -> str | None:
+    res = _git("show", f"{rev}:{path}")
+    return res.stdout if res.returncode == 0 else None
+
+
+def environment_line(rev: str) -> str:
+    """Whether this interpreter's packages are those that made ``rev``'s results."""
+    return env.describe_environment(
+        rev,
+        _at(rev, env.RECORD),
+        _at(rev, env.LOCK),
+        env.installed_versions(),
+        env.python_version(),
+    )
 
 
 def _tracked(rev: str) -> set[str]:
@@ -114,7 +136,7 @@ def _exact(rev: str) -> int:
     files = _committed_outputs(committed_lock, _tracked(rev))
     for path in files:
         moved += _moved_text(path, _committed(rev, path), _workspace(path))
-    diff = _git("diff", "--stat", rev, "--", LOCK, "reports")
+    diff = _git("diff", "--stat", rev, "--", LOCK, "reports", f":(exclude){env.RECORD}")
     if not moved and not diff.stdout.strip():
         print(
             f"reproduced: {len(files)} committed result files and every output hash of "
@@ -191,5 +213,7 @@ def command(
     """Check that the workspace's results (after `dvc repro`) are the committed ones."""
     if tolerance is not None:
         check_tolerance(tolerance, "--tolerance")  # before any file is read
+    _tracked(rev)  # a bad revision stops here, in one line
+    print(environment_line(rev), flush=True)
     code = _exact(rev) if tolerance is None else _tolerance(rev, tolerance)
     raise typer.Exit(code=code)
