@@ -100,8 +100,10 @@ def test_a_range_edited_without_make_lock_is_named_in_one_line():
 
 
 def test_lock_check_command_prints_one_line_and_fails_on_a_stale_lock(tmp_path):
-    for name in (PYPROJECT, PINS, LOCK):
-        (tmp_path / name).write_text((ROOT / name).read_text())
+    pins = "torch==2.13.0+cpu\n"
+    (tmp_path / PYPROJECT).write_text(PYPROJECT_TEXT)
+    (tmp_path / PINS).write_text(pins)
+    (tmp_path / LOCK).write_text(lock_header(spec_digest(PYPROJECT_TEXT, pins), "uv") + LOCK_BODY)
     cmd = [sys.executable, "-m", "pph.tools.lock", "check"]
     env = {"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"}
     ok = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True)
