@@ -16,6 +16,7 @@ from pipeline.eval.curve import (
     converged_budget,
     curve_split,
     doubling_changes,
+    labeled_epoch_steps,
     learning_curve,
 )
 from tests.test_engine import HULLS, MODEL_ARGS, prepared, train_args
@@ -101,6 +102,21 @@ def test_each_point_is_the_run_of_that_budget():
     alone = _curve([2])
     assert alone[0]["val"] == points[0]["val"] and alone[0]["test"] == points[0]["test"]
     assert points[1]["val"] != points[0]["val"]
+
+
+def test_a_full_pass_epoch_counts_the_labeled_training_samples_only():
+    # 12 samples, 4 held out for validation: 8 train at batch 4, a pass of 2 steps; the
+    # validation samples (unlabeled in the training split) are not part of the pass
+    passes = dataclasses.replace(ARGS, steps_per_epoch=0)
+    train_data, _ = curve_split(DATA, 1.0, 0.3, 0)
+    assert len(train_data) == 12 and train_data.is_labeled.sum() == 8
+    assert labeled_epoch_steps(train_data, passes) == 2
+    assert labeled_epoch_steps(train_data, ARGS) == 2  # steps_per_epoch as given
+    assert labeled_epoch_steps(train_data, dataclasses.replace(ARGS, steps_per_epoch=5)) == 5
+    points = _curve([2, 4], passes)
+    assert [(p["steps"], p["epoch"]) for p in points] == [(2, 1), (4, 2)]
+    with pytest.raises(UserError, match="multiples of the 2 steps"):
+        _curve([3], passes)
 
 
 def test_budgets_must_be_whole_epochs():

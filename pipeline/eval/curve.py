@@ -18,6 +18,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import numpy as np
 import torch
 
 from pipeline.data.prepared import PreparedData
@@ -68,6 +69,15 @@ def shared_run(train_args: TrainArgs) -> bool:
     return train_args.lr_schedule == "constant" and not train_args.lr_decay_epochs
 
 
+def labeled_epoch_steps(train_data: PreparedData, train_args: TrainArgs) -> int:
+    """Steps of one epoch of recursion 0's run on ``train_data``: ``train_args.steps_per_epoch``,
+    or one pass over the labeled samples when it is 0 (the unlabeled ones are not in its
+    training set)."""
+    labeled = np.ones(int(train_data.is_labeled.sum()), dtype=bool)
+    return len(epoch_batches(labeled, train_args.batch_size, train_args.unlabeled_fraction,
+                             train_args.seed, 0, train_args.steps_per_epoch))
+
+
 def learning_curve(
     train_data: PreparedData,
     test_data: PreparedData,
@@ -89,16 +99,8 @@ def learning_curve(
     runs after each evaluation (e.g. to write the curve so far). Returns ``[{"steps",
     "epoch", "loss_total", "lr", "wall_s", "val": {...}, "test": {...}}, ...]`` by budget.
     """
-    per_epoch = len(
-        epoch_batches(
-            train_data.is_labeled,
-            train_args.batch_size,
-            train_args.unlabeled_fraction,
-            train_args.seed,
-            0,
-            train_args.steps_per_epoch,
-        )
-    )
+    trainset = recursion_trainset(train_data, hulls, None, "learning curve")
+    per_epoch = labeled_epoch_steps(train_data, train_args)
     bad = [b for b in budgets if b <= 0 or b % per_epoch]
     if not budgets or bad:
         raise UserError(
@@ -107,7 +109,6 @@ def learning_curve(
         )
     epochs = sorted({b // per_epoch for b in budgets})
     runs = [epochs] if shared_run(train_args) else [[e] for e in epochs]
-    trainset = recursion_trainset(train_data, hulls, None, "learning curve")
     points: list[Point] = []
     start = time.monotonic()
     for marks in runs:
