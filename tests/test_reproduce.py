@@ -246,3 +246,22 @@ def test_reproduce_does_not_compare_the_environment_record_as_a_result(committed
     res = _reproduce(committed_repo)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "python " in res.stdout.splitlines()[0] and "(made with 2.7.18)" in res.stdout
+
+
+def test_reproduce_ignores_benchmark_timings_a_bench_run_rewrites(committed_repo):
+    """`make bench` rewrites reports/bench/*.json with this machine's timings: not results."""
+    bench = committed_repo / "reports" / "bench"
+    bench.mkdir()
+    (bench / "recursion.json").write_text('{"wall_s": 129.8}\n')
+    for cmd in (("add", "-A"), ("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "b")):
+        assert _sh("git", *cmd, cwd=committed_repo).returncode == 0
+    (bench / "recursion.json").write_text('{"wall_s": 160.1}\n')
+    (bench / "train.json").write_text('{"wall_s": 1.0}\n')
+    res = _reproduce(committed_repo)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "reproduced: 2 committed result files" in res.stdout
+    # anything else under reports/ still counts
+    (committed_repo / "reports" / "summary.md").write_text("new\n")
+    _sh("git", "add", "reports/summary.md", cwd=committed_repo)
+    res = _reproduce(committed_repo)
+    assert res.returncode == 1 and "but files differ" in res.stdout

@@ -4,7 +4,8 @@ Compares the workspace with git revision ``--rev`` (default ``HEAD``), after ``d
 
 * default (exact): every figure of every committed metric file the DAG writes (each output of
   the committed ``dvc.lock`` that git tracks), every output hash in ``dvc.lock``, and then
-  ``git diff`` of ``dvc.lock`` and ``reports/``. Prints each figure that moved and by how much
+  ``git diff`` of ``dvc.lock`` and ``reports/`` (not ``reports/bench/``: timings of the
+  machine). Prints each figure that moved and by how much
   (and ``dvc metrics diff``), exit 1 if anything moved.
 * ``--tolerance K``: where bytes cannot match (a GPU, another CPU architecture), each test-split
   mean of each recursion must lie within ``K`` seed standard deviations of the committed value;
@@ -42,6 +43,7 @@ from pph.tools import environment as env
 
 LOCK = "dvc.lock"
 SPREAD_FILE = "reports/benchmark.json"
+BENCH = "reports/bench"  # benchmark timings (`make bench`, `pph benchmark cost`)
 
 
 def _git(*args: str) -> subprocess.CompletedProcess:
@@ -136,7 +138,10 @@ def _exact(rev: str) -> int:
     files = _committed_outputs(committed_lock, _tracked(rev))
     for path in files:
         moved += _moved_text(path, _committed(rev, path), _workspace(path))
-    diff = _git("diff", "--stat", rev, "--", LOCK, "reports", f":(exclude){env.RECORD}")
+    # benchmark timings (reports/bench, `make bench`) and the environment record are about the
+    # machine, not results: a run that reproduces may rewrite them
+    diff = _git("diff", "--stat", rev, "--", LOCK, "reports", f":(exclude){env.RECORD}",
+                f":(exclude){BENCH}")
     if not moved and not diff.stdout.strip():
         print(
             f"reproduced: {len(files)} committed result files and every output hash of "
