@@ -20,6 +20,16 @@ model:
   shape_basis: 10
 train:
   device: auto
+  # The budget, in full passes over the samples each run uses (docs/pascal3d.md, "Budget"):
+  # C3DPO's published PASCAL3D+ schedule is 60 epochs over these 19,134 entries, and the
+  # benchmark's own learning curve converged at 64 passes (the 100 % model, 1,600 steps of 32
+  # over 800 samples: doubling it moved the validation 2D L2 by +0.7 %,
+  # reports/benchmark/curves/f100.json). Cosine annealing over each run, as the benchmark
+  # chose. Confirm on the real data with `pph benchmark curve ... --profile pascal3d`.
+  epochs: 60                 # recursion 0: 60 passes over the labeled samples
+  recursion_epochs: 60       # each recursion: 60 passes over labeled + unlabeled
+  steps_per_epoch: 0         # 0: an epoch is one full pass
+  lr_schedule: cosine
 infer:
   n_dropout: 50              # N_D Monte-Carlo dropout runs
 search:

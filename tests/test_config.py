@@ -169,6 +169,9 @@ def test_profile_runs_as_dvc_experiment():
     sets = {cmd[i + 1] for i in range(3, len(cmd), 2)}
     assert "train.epochs=2" in sets
     assert hydra_value([1, "a b", True, None]) == "[1,'a b',true,null]"
+    # stage targets go last: dvc exp run -S ... prepare
+    assert command_for("tiny", ("prepare",)) == [*cmd, "prepare"]
+    assert command_for("default", ("prepare",)) == ["dvc", "repro", "prepare"]
 
 
 def test_unknown_profile():

@@ -1,10 +1,12 @@
-"""``python -m pph.tools.profile NAME``: run the DVC pipeline on a params profile.
+"""``python -m pph.tools.profile NAME [STAGE...]``: run the DVC pipeline on a params profile.
 
 ``default`` is ``params.yaml`` as it stands: plain ``dvc repro``. Any other profile
 (``profiles/NAME.yaml``, an overlay) runs as a DVC experiment, ``dvc exp run -S key=value``
 for each overlay key, so no tracked file is edited by hand; DVC applies the values to
 ``params.yaml`` in the workspace and records the experiment (``git checkout params.yaml``
-returns to the default profile; ``dvc exp show`` lists the runs).
+returns to the default profile; ``dvc exp show`` lists the runs). Stage names after the
+profile run those stages and what they need only (``make repro PROFILE=pascal3d
+TARGETS=prepare``).
 """
 
 from __future__ import annotations
@@ -36,9 +38,9 @@ def hydra_value(value: Any) -> str:
     raise ConfigError(f"profile value {value!r}: unsupported type {type(value).__name__}")
 
 
-def command_for(name: str) -> list[str]:
+def command_for(name: str, targets: tuple[str, ...] = ()) -> list[str]:
     if name == "default":
-        return ["dvc", "repro"]
+        return ["dvc", "repro", *targets]
     pairs = profile_overrides(name)
     # validate the overlay against the schema before DVC touches params.yaml: as the profile
     # (a bad value is named by the profile's file), then as the -S values DVC will be given
@@ -47,16 +49,16 @@ def command_for(name: str) -> list[str]:
     args = ["dvc", "exp", "run"]
     for key, value in pairs:
         args += ["-S", f"{key}={hydra_value(value)}"]
-    return args
+    return [*args, *targets]
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if len(argv) != 1:
-        print("usage: python -m pph.tools.profile PROFILE", file=sys.stderr)
+    if not argv or argv[0].startswith("-"):
+        print("usage: python -m pph.tools.profile PROFILE [STAGE...]", file=sys.stderr)
         return 2
     try:
-        cmd = command_for(argv[0])
+        cmd = command_for(argv[0], tuple(argv[1:]))
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
