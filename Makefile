@@ -12,7 +12,7 @@ LOCK := requirements.lock
 # where the lock's torch (the CPU build) lies; pip's own configuration may name it too
 WHEELS ?= /opt/wheels
 
-.PHONY: setup test repro check-repro bench lint clean-venv lock check-lock
+.PHONY: setup test repro check-repro bench lint clean-venv lock check-lock gpu-check gpu-wheels
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -44,13 +44,14 @@ test: $(STAMP)
 	$(BIN)/python -m pytest
 
 # `make repro` runs the DAG on params.yaml (the default profile); `make repro PROFILE=tiny`
-# runs it as a DVC experiment with profiles/tiny.yaml's values (dvc exp run -S ...).
+# runs it as a DVC experiment with profiles/tiny.yaml's values (dvc exp run -S ...);
+# TARGETS=prepare (stage names) runs those stages and what they need only.
 # The default profile's run records its environment (Python, requirements.lock's digest) in
 # reports/environment.json, no DVC stage's file, which `pph reproduce` compares with its own.
 # Then the artifacts are pushed to the default DVC remote (a local directory, see README).
 repro: $(STAMP)
-	PATH=$(abspath $(BIN)):$$PATH $(BIN)/python -m pph.tools.profile $(PROFILE)
-	if [ "$(PROFILE)" = default ]; then $(BIN)/python -m pph.tools.lock record; fi
+	PATH=$(abspath $(BIN)):$$PATH $(BIN)/python -m pph.tools.profile $(PROFILE) $(TARGETS)
+	if [ "$(PROFILE)" = default ] && [ -z "$(TARGETS)" ]; then $(BIN)/python -m pph.tools.lock record; fi
 	PATH=$(abspath $(BIN)):$$PATH $(BIN)/dvc push -q
 
 # `make check-repro`: `make repro`, then fail unless every committed metric figure and every
@@ -64,3 +65,18 @@ bench: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+
+# `make gpu-check`: the pascal3d profile's stages on the first CUDA machine, in minutes
+# (benchmarks/gpu_check.py; exit 2 without CUDA; reports/bench/gpu.json). It needs no venv: on a
+# GPU machine without ours, the Python that holds torch runs it (`make gpu-check
+# CHECK_PYTHON=python3`, or `python3 -m benchmarks.gpu_check`), with `make gpu-wheels`'s folder
+# (the pure-Python packages it may lack) copied beside it. docs/pascal3d.md, "The first GPU".
+CHECK_PYTHON ?= $(if $(wildcard $(BIN)/python),$(BIN)/python,$(PYTHON))
+GPU_PYTHON_VERSION ?= 3.12
+
+gpu-check:
+	$(CHECK_PYTHON) -m benchmarks.gpu_check $(GPU_CHECK_ARGS)
+
+gpu-wheels:
+	$(PYTHON) -m pip download --quiet --only-binary :all: --python-version $(GPU_PYTHON_VERSION) \
+		--platform manylinux2014_x86_64 --dest .gpu-wheels ijson PyYAML

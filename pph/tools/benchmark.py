@@ -4,6 +4,8 @@
     pph benchmark run                  # run them one after another (hours on 2 cores)
     pph benchmark run --only bench-f10 --only bench-no-search
     pph benchmark curve f100 --fraction 1.0   # a labeled-only learning curve (validation split)
+    pph benchmark curve p3d-f10 --profile pascal3d --fraction 0.1 --epochs 15,30,60,120
+    pph benchmark cost --profile pascal3d      # one recursion's cost on a GPU node, projected
     pph benchmark report               # reports/benchmark.md, .json and figures
 
 Every experiment is ``dvc exp run -n NAME -S <profiles/benchmark.yaml> -S <its own keys>``
@@ -262,13 +264,14 @@ def run_command(
         typer.echo(f"{spec.name}: {timings[spec.name]:.0f} s", err=True)
 
 
-def _budgets(text: str) -> list[int]:
+def _budgets(text: str, option: str = "--steps") -> list[int]:
+    unit = "epoch" if option == "--epochs" else "step"
     try:
         budgets = sorted({int(v) for v in text.split(",") if v.strip()})
     except ValueError:
-        raise UserError(f"--steps {text!r}: expected comma-separated step counts") from None
-    if not budgets:
-        raise UserError(f"--steps {text!r}: expected at least one step count")
+        raise UserError(f"{option} {text!r}: expected comma-separated {unit} counts") from None
+    if not budgets or budgets[0] <= 0:
+        raise UserError(f"{option} {text!r}: expected positive {unit} counts")
     return budgets
 
 
@@ -297,8 +300,13 @@ def curve_record(name: str, fraction: float, val_fraction: float, seed: int,
 def curve_command(
     name: Annotated[str, typer.Argument(help="curve name: reports/benchmark/curves/NAME.json")],
     fraction: Annotated[float, typer.Option(help="labeled fraction of the training split")],
-    steps: Annotated[str, typer.Option(help="budgets to evaluate, comma-separated")] = (
-        "400,800,1600,3200"),
+    steps: Annotated[str | None, typer.Option(
+        help="budgets to evaluate in steps, comma-separated (default 400,800,1600,3200)")] = None,
+    epochs: Annotated[str | None, typer.Option(
+        help="budgets in full passes over the labeled training samples, comma-separated "
+             "(instead of --steps)")] = None,
+    profile: Annotated[str, typer.Option(
+        help="the profile whose settings train (profiles/NAME.yaml over params.yaml)")] = PROFILE,
     val_fraction: Annotated[float, typer.Option(
         help="share of each category's labeled samples held out for validation")] = 0.2,
     data: Annotated[Path, typer.Option(help="prepared data (train/test.parquet)")] = Path(
@@ -306,16 +314,17 @@ def curve_command(
     out_dir: Annotated[Path, typer.Option(help="where the curve JSON goes")] = CURVES,
     progress: Annotated[bool, typer.Option(help="progress bars")] = True,
 ) -> None:
-    """Train a labeled-only model (recursion 0) on the benchmark profile for the largest
-    budget and evaluate it after each on a validation split carved from the labeled training
-    samples, and on the test split (one run; writes the curve after every point)."""
+    """Train a labeled-only model (recursion 0) on a profile's settings (the benchmark's by
+    default) for each budget and evaluate it on a validation split carved from the labeled
+    training samples, and on the test split (writes the curve after every point)."""
     from pipeline.data.prepared import load_prepared
-    from pipeline.eval.curve import curve_split, learning_curve
+    from pipeline.eval.curve import curve_split, labeled_epoch_steps, learning_curve
     from pph.build import build_model_args, build_train_args, set_threads
     from pph.data import build_hulls
 
-    budgets = _budgets(steps)
-    sets = [f"{k}={hydra_value(v)}" for k, v in profile_overrides(PROFILE)]
+    if steps is not None and epochs is not None:
+        raise UserError("--steps and --epochs: give one of them, not both")
+    sets = [f"{k}={hydra_value(v)}" for k, v in profile_overrides(profile)]
     cfg = load_config("params.yaml", [*sets, f"data.labeled_fraction={fraction!r}"])
     set_threads(cfg)
     hulls = build_hulls(cfg.data)
@@ -323,7 +332,12 @@ def curve_command(
         load_prepared(data / "train.parquet", hulls), fraction, val_fraction, cfg.data.seed)
     test_data = load_prepared(data / "test.parquet", hulls)
     train_args = build_train_args(cfg, "r0")
-    settings = {"batch_size": train_args.batch_size, "lr": train_args.lr,
+    if epochs is not None:
+        per_epoch = labeled_epoch_steps(train_data, train_args)
+        budgets = [e * per_epoch for e in _budgets(epochs, "--epochs")]
+    else:
+        budgets = _budgets(steps or "400,800,1600,3200")
+    settings = {"profile": profile, "batch_size": train_args.batch_size, "lr": train_args.lr,
                 "lr_schedule": train_args.lr_schedule,
                 "steps_per_epoch": train_args.steps_per_epoch, "seed": train_args.seed,
                 "n_train_labeled": int(train_data.is_labeled.sum()),
@@ -347,6 +361,24 @@ def curve_command(
         train_data, test_data, validation, hulls, build_model_args(cfg, hulls), train_args,
         budgets, eval_batch_size=cfg.evaluate.batch_size, progress=progress, on_point=write)
     write(points, complete=True)
+    typer.echo(f"wrote {out}")
+
+
+@app.command("cost")
+@user_errors
+def cost_command(
+    profile: Annotated[str, typer.Option(
+        help="the profile whose settings are costed (profiles/NAME.yaml over params.yaml)")
+    ] = "pascal3d",
+    out: Annotated[Path, typer.Option(help="where the JSON goes")] = Path(
+        "reports/bench/cost.json"),
+) -> None:
+    """One recursion's cost at the real PASCAL3D+ size on one GPU node: each stage measured
+    here at two small sizes on a generated fixture, FLOPs counted by torch, then projected
+    (benchmarks/cost.py; about 10 minutes on 2 cores)."""
+    from benchmarks import cost
+
+    cost.show(cost.run(profile, out, log=lambda line: typer.echo(line, err=True)))
     typer.echo(f"wrote {out}")
 
 
