@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -197,6 +198,10 @@ def test_cli_between_recursions(tmp_path):
     missing = runner.invoke(app, ["diff", "r1", "r7", "--repo", str(tmp_path)])
     assert missing.exit_code == 2
     assert missing.stderr.strip().count("\n") == 0 and "data/r7/filtered" in missing.stderr
+    # recursion 0 never has pseudo-labels: said so, not "run the stage that writes it"
+    r0 = runner.invoke(app, ["diff", "r0", "r1", "--repo", str(tmp_path)])
+    assert r0.exit_code == 2 and r0.stderr.strip().count("\n") == 0
+    assert "recursion 0 has no pseudo-labels" in r0.stderr and "run the stage" not in r0.stderr
     # a targets directory holding a filtered artifact: schema mismatch
     (tmp_path / "data" / "r3").mkdir()
     for kind in ("filtered", "targets"):
@@ -292,3 +297,10 @@ def test_cli_between_git_revisions(tmp_path):
         bad = runner.invoke(app, ["diff", *args, "--repo", str(repo)])
         assert bad.exit_code == 2 and msg in bad.stderr, bad.stderr
         assert bad.stderr.strip().count("\n") == 0
+    # the old revision's artifacts in neither the cache nor a remote: one line, the revision,
+    # the path and the commands that fetch or remake them
+    shutil.rmtree(repo / ".dvc" / "cache")
+    bad = runner.invoke(app, ["diff", "HEAD~1:r1", "HEAD:r1", "--repo", str(repo)])
+    assert bad.exit_code == 2 and bad.stderr.strip().count("\n") == 0, bad.stderr
+    assert "HEAD~1:data/r1/filtered: tracked at that revision, but its data is neither" in (
+        bad.stderr) and "dvc fetch -A" in bad.stderr and "dvc repro" in bad.stderr

@@ -67,6 +67,7 @@ def _read_revision(repo: Path, data_dir: PurePosixPath, spec: Spec) -> dict[str,
     """Both artifacts at ``spec.rev``: copied out of DVC into a temporary folder, then read."""
     import dvc.api
     from dvc.exceptions import DvcException
+    from dvc_data.index import DataIndexError
     from scmrepo.exceptions import SCMError
 
     tables = {}
@@ -75,17 +76,23 @@ def _read_revision(repo: Path, data_dir: PurePosixPath, spec: Spec) -> dict[str,
         for kind in KINDS:
             remote = str(data_dir / spec.recursion / kind)
             where = f"{spec.rev}:{remote}"
-            if not fs.isdir(remote):
+            missing = DataError(
+                f"{where}: tracked at that revision, but its data is neither in the local DVC "
+                "cache nor on a remote: `dvc fetch -A` fetches every commit's artifacts that a "
+                f"remote holds, or `git checkout {spec.rev} && dvc repro` makes them again")
+            try:
+                found = fs.isdir(remote)  # lists the directory: needs its .dir from the cache
+            except DataIndexError:
+                raise missing from None
+            if not found:
                 raise DataError(f"{where}: not found at that revision (expected the artifact "
                                 f"directory of stage {STAGE_OF[kind]}@{spec.recursion})")
             with tempfile.TemporaryDirectory(prefix="pph-labels-") as tmp:
                 local = Path(tmp) / kind
                 try:
                     fs.get(remote, str(local), recursive=True)
-                except (FileNotFoundError, DvcException) as exc:
-                    raise DataError(f"{where}: tracked at that revision, but its data is neither "
-                                    f"in the local DVC cache nor on a remote ({exc}); try "
-                                    "dvc fetch -A") from None
+                except (FileNotFoundError, DvcException, DataIndexError):
+                    raise missing from None
                 try:
                     tables[kind] = read_artifact(local, kind, OLDEST_READABLE)[0]
                 except DataError as exc:
@@ -123,6 +130,10 @@ def diff(
     if not _RECURSION.fullmatch(recursion):
         raise UserError(f"--recursion: {recursion!r}: expected a recursion name like r1")
     specs = [parse_spec(text, recursion, which) for text, which in ((a, "A"), (b, "B"))]
+    for spec, which in zip(specs, "AB", strict=True):
+        if spec.recursion == "r0":
+            raise UserError(f"{which}: {spec}: recursion 0 has no pseudo-labels (it trains on the "
+                            "labeled samples only); compare r1 or later, e.g. r1 r2")
     va, vb = (load_version(s, repo, data_dir) for s in specs)
     result = diff_labels(va, vb, tol_px=tol)
     if json_:
