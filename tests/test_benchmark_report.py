@@ -270,6 +270,19 @@ def test_plan_commands_are_valid_experiments():
         assert all(o in argv or f"++{o}" in argv for o in s.overrides)  # ++: a key added
 
 
+def test_plan_names_each_labeled_share_once():
+    from typer.testing import CliRunner
+
+    from pph.tools.benchmark import app
+
+    res = CliRunner().invoke(app, ["plan"])
+    assert res.exit_code == 0, res.output
+    heads = [line for line in res.stdout.splitlines() if line.startswith("# ")]
+    assert heads[1] == "# bench-f100: 100 % labels"
+    # every line names its labeled share exactly once
+    assert all(line.replace("% labels", "%labels").count("%labels") == 1 for line in heads)
+
+
 def test_plane_choice_stats_matches_counting():
     from pipeline.report.study import plane_choice_stats
 

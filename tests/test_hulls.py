@@ -71,6 +71,12 @@ def test_cli_check_builtins_and_export():
     )
 
 
+def test_cli_check_of_a_missing_file_is_an_error_not_a_violation(tmp_path):
+    res = run_cli("hulls", "check", str(tmp_path / "missing.yaml"))
+    assert res.returncode == 2 and res.stderr.strip().count("\n") == 0
+    assert res.stderr.startswith(f"error: {tmp_path / 'missing.yaml'}: no such hull file")
+
+
 def test_keypoint_in_no_plane_is_named(tmp_path):
     data = synthetic_yaml()
     planes = data["categories"]["car"]["planes"]

@@ -320,7 +320,7 @@ def test_a_box_that_misses_one_image_is_that_images_error(tiny, tmp_path):
     ]
     table = pq.read_table(out / "predictions.parquet").to_pydict()
     assert [Path(s).name for s in table["source"]] == ["large.png"]
-    assert "1 images, 1 skipped" in skip.stdout
+    assert "(1 image, 1 skipped)" in skip.stdout
 
 
 def test_a_float_tiff_is_refused_by_its_pixel_type(tmp_path):

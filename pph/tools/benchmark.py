@@ -214,8 +214,8 @@ def _select(only: list[str] | None) -> list[RunSpec]:
 def plan_command() -> None:
     """Print the experiments and the `dvc exp run` line of each."""
     for spec in plan():
-        typer.echo(f"# {spec.name}: {spec.label}, {spec.labeled_fraction:.0%} labels"
-                   + r0_budget_note(spec.labeled_fraction))
+        share = "" if "% labels" in spec.label else f", {spec.labeled_fraction:.0%} labels"
+        typer.echo(f"# {spec.name}: {spec.label}{share}" + r0_budget_note(spec.labeled_fraction))
         typer.echo(" ".join(exp_command(spec)))
 
 

@@ -32,8 +32,11 @@ def check(
         try:
             hulls = load_hulls(source)
         except HullError as exc:
-            for line in getattr(exc, "violations", [str(exc)]):
-                typer.echo(f"violation: {line}", err=True)
+            # a file that breaks the hull rules lists its violations; one that cannot be read
+            # (missing, not YAML) is an error, not a violation
+            violations = getattr(exc, "violations", None)
+            for line in violations or [str(exc)]:
+                typer.echo(f"{'violation' if violations else 'error'}: {line}", err=True)
             failed = True
             continue
         temps = builtin_templates(hulls)

@@ -185,4 +185,5 @@ def command(
         "mc": mc,
     }
     n = write_table_of(out / "predictions.parquet", chunks, extra)
-    typer.echo(f"wrote {out / 'predictions.parquet'} ({n} images, {skipped} skipped)")
+    typer.echo(f"wrote {out / 'predictions.parquet'} ({n} image{'' if n == 1 else 's'}, "
+               f"{skipped} skipped)")
