@@ -86,6 +86,27 @@ def train_args(**changes) -> TrainArgs:
     return TrainArgs(**(base | changes))
 
 
+def test_sync_batchnorm_acts_only_across_processes():
+    """docs/scaling.md: a single process trains with plain BatchNorm, the same run as without
+    the key; a multi-process CPU run (DDP's wrap) refuses it in one line."""
+    from pipeline.errors import UserError
+    from pipeline.runtime.distributed import wrap_ddp
+
+    data = small_set()
+    states = []
+    for sync in (False, True):
+        torch.set_num_threads(1)
+        model = small_model()
+        args = train_args(epochs=1, steps_per_epoch=2, sync_batchnorm=sync)
+        train(model, data, args, make_optimizer(model, args), progress=False)
+        assert not any(isinstance(m, torch.nn.SyncBatchNorm) for m in model.modules())
+        states.append(model.state_dict())
+    assert all(torch.equal(states[0][k], states[1][k]) for k in states[0])
+    with pytest.raises(UserError, match="SyncBatchNorm needs CUDA devices") as refused:
+        wrap_ddp(small_model(), "cpu", sync_batchnorm=True)
+    assert "\n" not in str(refused.value)
+
+
 def test_training_is_deterministic_for_a_seed():
     data = small_set()
     args = train_args(epochs=2, steps_per_epoch=0)

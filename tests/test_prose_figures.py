@@ -1,0 +1,67 @@
+"""Figures written in README.md and docs/ against the data they quote (reports/benchmark.json),
+so prose cannot say "five" above a table that marks four."""
+
+from __future__ import annotations
+
+import json
+import re
+import statistics
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCHMARK = json.loads((ROOT / "reports/benchmark.json").read_text())
+README = " ".join((ROOT / "README.md").read_text().split())  # one line: prose wraps anywhere
+NUMERICS = " ".join((ROOT / "docs/numerics.md").read_text().split())
+WORDS = ["zero", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine"]
+FULL = ("bench-f10", "bench-seed1", "bench-seed2")
+SELF_TRAINING = ("bench-no-search", "bench-no-search-seed1", "bench-no-search-seed2")
+
+
+def _found(pattern: str, text: str) -> tuple[str, ...]:
+    match = re.search(pattern, text)
+    assert match, f"not found: {pattern}"
+    return match.groups()
+
+
+def _mean(runs: tuple[str, ...], metric: str, index: int) -> float:
+    return statistics.mean(BENCHMARK["runs"][name]["test"][metric][index] for name in runs)
+
+
+def test_readme_counts_the_goal_rows_the_report_marks():
+    met, total = _found(r"(\w+) of the (\w+) goal rows are met", README)
+    goals = BENCHMARK["goals"]
+    assert WORDS.index(met.lower()) == sum(g["met"] for g in goals)
+    assert WORDS.index(total.lower()) == len(goals)
+    unmet = _found(r"why the other (\w+) \(", README)[0]
+    assert WORDS.index(unmet) == len(goals) - sum(g["met"] for g in goals)
+
+
+def test_readme_says_how_many_runs_the_report_holds():
+    from pph.tools.benchmark import plan
+
+    count = int(_found(r"from all (\d+) runs of the plan", README)[0])
+    assert count == len(plan()) == len(BENCHMARK["runs"])
+    assert "none is missing" in README and BENCHMARK["missing"] == []
+
+
+def test_readme_headline_figures_are_the_seed_means():
+    mpjpe = _found(r"test MPJPE from ([\d.]+) to ([\d.]+)", README)
+    l2 = _found(r"2D L2 from ([\d.]+) to ([\d.]+)", README)
+    assert mpjpe == (f"{_mean(FULL, 'mpjpe', 0):.2f}", f"{_mean(FULL, 'mpjpe', -1):.2f}")
+    assert l2 == (f"{_mean(FULL, 'l2_all', 0):.2f}", f"{_mean(FULL, 'l2_all', -1):.2f}")
+    ends = _found(r"plain self-training ends at ([\d.]+) / ([\d.]+)", README)
+    assert ends == (f"{_mean(SELF_TRAINING, 'mpjpe', -1):.2f}",
+                    f"{_mean(SELF_TRAINING, 'l2_all', -1):.2f}")
+    paired = BENCHMARK["seeds"]["mpjpe"]["paired"]
+    diff = _found(r"paired MPJPE difference ([\d.]+) \+- ([\d.]+), ([\d.]+) % relative", README)
+    relative = next(g["measured"] for g in BENCHMARK["goals"] if "self-training" in g["goal"])
+    assert diff == (f"{paired['mean']:.2f}", f"{paired['std']:.2f}", f"{100 * relative:.1f}")
+    assert paired["all_favour_full"] and "worse than the full method on every seed" in README
+
+
+def test_numerics_quotes_the_seed_spread_tolerance_reads():
+    spread = BENCHMARK["spread"]
+    found = _found(r"recursion 0: MPJPE ([\d.]+), L2 ([\d.]+) px; final recursion: ([\d.]+) and "
+                   r"([\d.]+) px", NUMERICS)
+    assert found == tuple(f"{spread[m][k]:.2f}" for k in ("r0_std", "final_std")
+                          for m in ("mpjpe", "l2_all"))
