@@ -3,6 +3,8 @@ hand-made experiment results, and the direction-accuracy metric against a loop r
 run's report (pipeline.report.summary, .gallery): hand-made metrics, the tiny run's artifacts."""
 
 import json
+import subprocess
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -42,6 +44,7 @@ from pipeline.report.summary import (
     summary_means,
 )
 
+ROOT = Path(__file__).resolve().parents[1]
 CATS = ("car", "chair")
 
 
@@ -679,3 +682,27 @@ def test_pseudo_table_shows_the_object_columns_where_a_run_has_them():
     assert rows["new"][" object acc. "].strip() == "40.0%"
     assert rows["new"][" object px certain "].strip() == "25.0%"
     assert rows["old"][" object acc. "].strip() == "–"
+
+
+def test_the_report_takes_timings_from_the_committed_record_unless_asked(tmp_path, monkeypatch):
+    """`make bench` rewrites reports/bench/ with this machine's timings; `pph benchmark report`
+    renders the committed ones, so it leaves git status clean, and --local-timings says so."""
+    from pph.tools.benchmark import throughput_section
+
+    bench = tmp_path / "reports" / "bench"
+    bench.mkdir(parents=True)
+    for name in ("train.json", "recursion.json"):
+        (bench / name).write_text((ROOT / "reports" / "bench" / name).read_text())
+    git = ["git", "-c", "user.name=t", "-c", "user.email=t@t"]
+    for cmd in (["init", "-q"], ["add", "-A"], ["commit", "-qm", "timings"]):
+        assert subprocess.run([*git, *cmd], cwd=tmp_path).returncode == 0
+    local = json.loads((bench / "train.json").read_text())
+    committed_machine = local["machine"]
+    local["machine"] = "a laptop that ran make bench"
+    (bench / "train.json").write_text(json.dumps(local))
+    monkeypatch.chdir(tmp_path)
+    text = throughput_section(local=False)
+    assert committed_machine in text and "a laptop" not in text
+    assert text.startswith("From the committed `reports/bench/train.json`")
+    text = throughput_section(local=True)
+    assert "a laptop that ran make bench" in text and "--local-timings" in text

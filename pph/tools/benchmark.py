@@ -6,7 +6,8 @@
     pph benchmark curve f100 --fraction 1.0   # a labeled-only learning curve (validation split)
     pph benchmark curve p3d-f10 --profile pascal3d --fraction 0.1 --epochs 15,30,60,120
     pph benchmark cost --profile pascal3d      # one recursion's cost on a GPU node, projected
-    pph benchmark report               # reports/benchmark.md, .json and figures
+    pph benchmark report               # reports/benchmark.md, .json and figures (timings: the
+                                       # committed reports/bench records; --local-timings)
 
 Every experiment is ``dvc exp run -n NAME -S <profiles/benchmark.yaml> -S <its own keys>``
 from the committed HEAD, so each is a named DVC experiment (``dvc exp show``, ``dvc exp
@@ -552,14 +553,37 @@ def _read_json(path: Path) -> dict | None:
     return json.loads(path.read_text()) if path.is_file() else None
 
 
+def _committed_json(path: Path, rev: str = "HEAD") -> dict | None:
+    """The JSON object ``path`` holds at git revision ``rev`` (None: not committed there)."""
+    res = subprocess.run(["git", "show", f"{rev}:{path.as_posix()}"], capture_output=True,
+                         text=True)
+    return json.loads(res.stdout) if res.returncode == 0 else None
+
+
+def throughput_section(local: bool) -> str:
+    """The report's throughput from the committed timing records (``make bench`` rewrites the
+    workspace's copies with this machine's), or with ``local`` from the workspace's, saying so."""
+    read = _read_json if local else _committed_json
+    text = throughput_markdown(read(BENCH_JSON / "train.json"),
+                               read(BENCH_JSON / "recursion.json"))
+    source = ("this workspace's `reports/bench/` (`--local-timings`: this machine's `make bench`, "
+              "not the committed record)" if local else
+              "the committed `reports/bench/train.json` and `recursion.json`")
+    return f"From {source}.\n\n{text}"
+
+
 @app.command("report")
 @user_errors
 def report_command(
     out: Annotated[Path, typer.Option(help="Markdown report")] = Path("reports/benchmark.md"),
     json_out: Annotated[Path, typer.Option(help="JSON summary")] = Path("reports/benchmark.json"),
     figures: Annotated[Path, typer.Option(help="figure directory")] = Path("reports/benchmark"),
+    local_timings: Annotated[bool, typer.Option(
+        help="the throughput section from this workspace's reports/bench/ (make bench) instead "
+             "of the committed timing records")] = False,
 ) -> None:
-    """Collect the experiments' metrics into reports/benchmark.{md,json} and two PNGs."""
+    """Collect the experiments' metrics into reports/benchmark.{md,json} and two PNGs (the
+    throughput section from the committed timing records unless --local-timings)."""
     specs = plan()
     records, stale = collect_runs(specs, head_params())
     if not records:
@@ -598,8 +622,7 @@ def report_command(
             "category then averaged, in pixels of the 64 px images. Runs found: "
             f"{', '.join(records)}."),
         "sections": [("Learning curves", curves_markdown(curves)),
-                     ("Throughput", throughput_markdown(_read_json(BENCH_JSON / "train.json"),
-                                                        _read_json(BENCH_JSON / "recursion.json"))),
+                     ("Throughput", throughput_section(local_timings)),
                      ("Time", (f"Measured wall time of `pph benchmark run` per experiment "
                                f"(2 CPU cores), {total / 60:.0f} min in all:\n" + timing_lines)
                       if timing_lines else "No timings recorded."),
