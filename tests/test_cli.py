@@ -46,4 +46,4 @@ def test_the_command_listing_wraps_each_summary_as_one_paragraph():
 
 def test_a_group_lists_its_commands_the_same_way():
     curve = next(line for line in _help_lines("benchmark") if line.strip(" │").startswith("curve"))
-    assert "for the largest budget and evaluate it" in curve
+    assert "for each budget and evaluate it on a" in curve

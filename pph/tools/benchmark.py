@@ -315,9 +315,9 @@ def curve_command(
     out_dir: Annotated[Path, typer.Option(help="where the curve JSON goes")] = CURVES,
     progress: Annotated[bool, typer.Option(help="progress bars")] = True,
 ) -> None:
-    """Train a labeled-only model (recursion 0) on a profile's settings (the benchmark's by
-    default) for each budget and evaluate it on a validation split carved from the labeled
-    training samples, and on the test split (writes the curve after every point)."""
+    """Train a labeled-only model (recursion 0) for each budget and evaluate it on a
+    validation split carved from the labeled training samples, and on the test split (writes
+    the curve after every point; --profile: the benchmark's settings by default)."""
     from pipeline.data.prepared import load_prepared
     from pipeline.eval.curve import curve_split, labeled_epoch_steps, learning_curve
     from pph.build import build_model_args, build_train_args, set_threads
