@@ -438,8 +438,13 @@ def _build(cls: type, values: dict, prefix: str, source: _Origins) -> Any:
     for name in names:
         dotted = f"{prefix}.{name}" if prefix else name
         if name not in values:
+            where = source(dotted)
+            overlay = Path(where).parent.name == PROFILES_DIR.name
             raise ConfigError(
-                f"{source(dotted)}: missing key {dotted} (there are no built-in defaults)"
+                f"{where}: missing key {dotted} (there are no built-in defaults"
+                + (f"; {where} is a profile, an overlay on params.yaml: `make repro PROFILE="
+                   f"{Path(where).stem}`, or --params params.yaml with its keys as --set)"
+                   if overlay else ")")
             )
         kwargs[name] = _coerce(values[name], hints[name], dotted, source)
         _check_bound(dotted, kwargs[name], hints[name], source)

@@ -40,13 +40,15 @@ def command(
         )
     else:
         p3d = data.pascal3d
-        for key in ("train_json", "val_json", "image_root"):
-            if getattr(p3d, key) == NO_RAW_INPUT:
-                raise UserError(
-                    f"{common.params}: data.pascal3d.{key} is {NO_RAW_INPUT}, params.yaml's "
-                    "stand-in while the source is synthetic; set the PASCAL3D+ paths (profiles/"
-                    "pascal3d.yaml has the default layout data/pascal3d/..., docs/pascal3d.md)"
-                )
+        unset = [f"data.pascal3d.{key}" for key in ("train_json", "val_json", "image_root")
+                 if getattr(p3d, key) == NO_RAW_INPUT]
+        if unset:
+            raise UserError(
+                f"{common.params}: {', '.join(unset)} {'is' if len(unset) == 1 else 'are'} "
+                f"{NO_RAW_INPUT}, params.yaml's stand-in while the source is synthetic; set the "
+                "PASCAL3D+ paths (profiles/pascal3d.yaml has the default layout "
+                "data/pascal3d/..., docs/pascal3d.md)"
+            )
         source = Pascal3DSource(
             Path(p3d.train_json),
             Path(p3d.val_json),

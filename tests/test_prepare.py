@@ -144,3 +144,20 @@ def test_show_writes_a_grid(prepared, tmp_path):
     # 5 categories x (2 samples x 2 tiles) of 64 * 4 px, plus 2 px padding
     assert img.shape == (5 * 258 + 2, 4 * 258 + 2, 3)
     assert img.std() > 10
+
+
+def test_pascal3d_without_its_paths_names_every_unset_one(tmp_path):
+    res = prepare(tmp_path, "--set", "data.source=pascal3d", "--set", "data.hulls=pascal3d")
+    assert res.returncode == 2 and res.stderr.strip().count("\n") == 0, res.stderr
+    for key in ("train_json", "val_json", "image_root"):
+        assert f"data.pascal3d.{key}" in res.stderr
+    assert "profiles/pascal3d.yaml" in res.stderr and not (tmp_path / "train.parquet").exists()
+
+
+def test_a_profile_given_as_params_is_said_to_be_an_overlay(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "pph", "prepare", "--params",
+                          "profiles/pascal3d.yaml", "--out", str(tmp_path)], cwd=ROOT,
+                         capture_output=True, text=True)
+    assert res.returncode == 2 and res.stderr.strip().count("\n") == 0, res.stderr
+    assert "missing key" in res.stderr and "is a profile, an overlay on params.yaml" in res.stderr
+    assert "make repro PROFILE=pascal3d" in res.stderr
