@@ -428,7 +428,7 @@ def test_yaml_python_tags_are_refused(tiny, tmp_path, kind):
                        "is not allowed")
     else:
         assert_refused(hulls_check(tiny, path), str(path), "not valid YAML",
-                       "python/object/apply:builtins.open", prefix="error: ")
+                       "python/object/apply:builtins.open", prefix="violation: ")
     assert not marker.exists()
 
 

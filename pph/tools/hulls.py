@@ -32,8 +32,8 @@ def check(
         try:
             hulls = load_hulls(source)
         except HullError as exc:
-            # a file that breaks the hull rules lists its violations; one that cannot be read
-            # (missing, not YAML) is an error, not a violation
+            # a file that breaks the format or the hull rules (invalid YAML included) lists its
+            # violations; one that is not there at all is an error, not a violation
             violations = getattr(exc, "violations", None)
             for line in violations or [str(exc)]:
                 typer.echo(f"{'violation' if violations else 'error'}: {line}", err=True)
