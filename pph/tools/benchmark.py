@@ -553,17 +553,15 @@ def _read_json(path: Path) -> dict | None:
     return json.loads(path.read_text()) if path.is_file() else None
 
 
-def _committed_json(path: Path, rev: str = "HEAD") -> dict | None:
-    """The JSON object ``path`` holds at git revision ``rev`` (None: not committed there)."""
-    res = subprocess.run(["git", "show", f"{rev}:{path.as_posix()}"], capture_output=True,
-                         text=True)
-    return json.loads(res.stdout) if res.returncode == 0 else None
-
-
 def throughput_section(local: bool) -> str:
     """The report's throughput from the committed timing records (``make bench`` rewrites the
     workspace's copies with this machine's), or with ``local`` from the workspace's, saying so."""
-    read = _read_json if local else _committed_json
+    def read(path: Path) -> dict | None:
+        if local:
+            return _read_json(path)
+        proc = git("show", f"HEAD:{path.as_posix()}", check=False)
+        return json.loads(proc.stdout) if proc.returncode == 0 else None
+
     text = throughput_markdown(read(BENCH_JSON / "train.json"),
                                read(BENCH_JSON / "recursion.json"))
     source = ("this workspace's `reports/bench/` (`--local-timings`: this machine's `make bench`, "
