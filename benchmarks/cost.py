@@ -218,31 +218,21 @@ def full_sizes(labeled_fraction: float, seed: int, train_cfg: Any) -> dict[str, 
     }
 
 
-def stage_items(stage: str, counts: dict[str, int], steps: int, batch: int) -> tuple[int, int]:
-    """``(items processed, samples loaded)`` of ``stage`` at sizes ``counts``: the items its
-    time grows with and the samples its memory grows with."""
+def stage_items(stage: str, counts: dict[str, int], r0_views: int, views: int
+                ) -> tuple[int, int]:
+    """``(items processed, samples loaded)`` of ``stage`` at sizes ``counts`` (train, test,
+    unlabeled entries) with ``r0_views`` / ``views`` training views in recursion 0 / a
+    recursion: the items its time grows with and the samples its memory grows with."""
     entries = counts["train"] + counts["test"]
     if stage == "prepare":
         return entries, entries
-    if stage in ("train_r0", "train"):
-        return steps * batch, counts["train"]
+    if stage == "train_r0":
+        return r0_views, counts["train"]
+    if stage == "train":
+        return views, counts["train"]
     if stage in ("infer", "filter", "search"):
         return counts["unlabeled"], counts["unlabeled"]
     return counts["test"] + counts["unlabeled"], entries  # evaluate: test and unlabeled train
-
-
-def full_items(stage: str, full: dict[str, int]) -> tuple[int, int]:
-    """:func:`stage_items` at the real data's size."""
-    entries = full["train"] + full["test"]
-    if stage == "prepare":
-        return entries, entries
-    if stage == "train_r0":
-        return full["train_r0_views"], full["train"]
-    if stage == "train":
-        return full["train_views"], full["train"]
-    if stage in ("infer", "filter", "search"):
-        return full["unlabeled"], full["unlabeled"]
-    return full["test"] + full["unlabeled"], entries
 
 
 @dataclasses.dataclass(frozen=True)
@@ -426,14 +416,16 @@ def project(measured: dict[str, Any], node: Node = Node(), here_cores: int | Non
     for stage in rehearsal.STAGES:
         items, loads, seconds, rss = [], [], [], []
         for run in measured["runs"]:
-            n_items, n_loaded = stage_items(stage, run["counts"], run["steps"], batch)
+            views = run["steps"] * batch  # a rehearsal trains each stage for its steps
+            n_items, n_loaded = stage_items(stage, run["counts"], views, views)
             items.append(n_items)
             loads.append(n_loaded)
             seconds.append(run["stages"][stage]["run_s"])
             rss.append(run["stages"][stage]["peak_rss_bytes"])
         time_fit = fit_two(tuple(items), tuple(seconds))
         rss_fit = fit_two(tuple(loads), tuple(rss)) if loads[0] != loads[1] else Fit(rss[1], 0.0)
-        n_full, loaded_full = full_items(stage, full)
+        n_full, loaded_full = stage_items(stage, full, full["train_r0_views"],
+                                          full["train_views"])
         probe_name = probe_for(stage)
         probe = probes.get(probe_name) if probe_name else None
         row = project_stage(stage, time_fit, n_full, probe, node, here_cores, cfg.train.amp)

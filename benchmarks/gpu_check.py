@@ -100,14 +100,6 @@ def install_wheels(target: Path, wheels: Path = WHEELS) -> Path | None:
     return target
 
 
-def _stage_env(extra_path: Path | None) -> dict[str, str]:
-    env = dict(os.environ)
-    if extra_path is not None:
-        env["PYTHONPATH"] = os.pathsep.join(
-            p for p in (str(extra_path), env.get("PYTHONPATH", "")) if p)
-    return env
-
-
 def _replace_arg(args: list[str], option: str, value: str) -> list[str]:
     out = list(args)
     out[out.index(option) + 1] = value
@@ -143,7 +135,8 @@ def parity(cfg: Any, work: Path, device: str, batch: int = 4) -> dict[str, Any]:
         net = build_model(model_args)
         net.load_state_dict(state)
         nets[where] = net.to(where).eval()
-    images, masks = data.images[:batch], class_masks(data, hulls)[:batch]
+    all_masks = class_masks(data, hulls)
+    images, masks = data.images[:batch], all_masks[:batch]
     out: dict[str, Any] = {"batch": len(images)}
     flags = (torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.allow_tf32)
     try:
@@ -164,8 +157,7 @@ def parity(cfg: Any, work: Path, device: str, batch: int = 4) -> dict[str, Any]:
     out["tolerance_default"], out["tolerance_fp32"] = TOLERANCE_TF32, TOLERANCE_FP32
     out["default_within"] = bool(max(out["default"].values()) <= TOLERANCE_TF32)
     out["fp32_within"] = bool(max(out["fp32"].values()) <= TOLERANCE_FP32)
-    mc_images, mc_masks = data.images[:cfg.infer.batch_size], class_masks(data, hulls)[
-        :cfg.infer.batch_size]
+    mc_images, mc_masks = data.images[:cfg.infer.batch_size], all_masks[:cfg.infer.batch_size]
     mc = {where: mc_predict(nets[where], mc_images, mc_masks, cfg.infer.n_dropout,
                             cfg.infer.alpha, cfg.infer.batch_size, where, False, 0)
           for where in ("cpu", device)}
@@ -210,7 +202,7 @@ def run(device: str, quick: bool, steps: int, work: Path, wheels: Path = WHEELS,
     from benchmarks.cost import stage_items
     from pph.config import load_config
 
-    env = _stage_env(extra_path)
+    env = rehearsal.with_path(os.environ, *([extra_path] if extra_path else []))
     n_train, n_val = settings["entries"]
     fixture = rehearsal.write_fixture(work / "fixture", n_train, n_val)
     commands = rehearsal.stage_commands()
@@ -229,7 +221,8 @@ def run(device: str, quick: bool, steps: int, work: Path, wheels: Path = WHEELS,
         run_ = rehearsal.run_stage(stage, args, stage_params, work, env=env)
         if stage == "prepare":
             counts = rehearsal.count_samples(work / "data/prepared")
-        items, _ = stage_items(stage, counts, settings["steps"], cfg.train.batch_size)
+        views = settings["steps"] * cfg.train.batch_size
+        items, _ = stage_items(stage, counts, views, views)
         rows.append({"stage": label, "items": items, "seconds": run_.run_s,
                      "items_per_s": items / run_.run_s if run_.run_s > 0 else None,
                      "peak_device_bytes": run_.peak_cuda_bytes,
@@ -240,8 +233,7 @@ def run(device: str, quick: bool, steps: int, work: Path, wheels: Path = WHEELS,
     start = time.perf_counter()
     res = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone",
                           "--nproc_per_node", "1", "-m", "pph", *ddp_args, "--params",
-                          str(params)], cwd=work, env=env | {"PYTHONPATH": os.pathsep.join(
-                              p for p in (str(ROOT), env.get("PYTHONPATH", "")) if p)},
+                          str(params)], cwd=work, env=rehearsal.with_path(env, ROOT),
                          capture_output=True, text=True)
     torchrun = {"returncode": res.returncode, "seconds": time.perf_counter() - start,
                 "model_written": (work / "models/ddp/model.pt").is_file(),

@@ -120,6 +120,14 @@ def stage_commands(dvc_yaml: Path = ROOT / "dvc.yaml") -> dict[str, list[str]]:
     return out
 
 
+def with_path(env: dict[str, str] | os._Environ, *folders: Path) -> dict[str, str]:
+    """A copy of ``env`` with ``folders`` in front of its ``PYTHONPATH``."""
+    out = dict(env)
+    out["PYTHONPATH"] = os.pathsep.join(
+        p for p in (*map(str, folders), out.get("PYTHONPATH", "")) if p)
+    return out
+
+
 def run_stage(
     stage: str,
     pph_args: list[str],
@@ -131,9 +139,7 @@ def run_stage(
     """Run one stage command in its own process in ``work``; a failure stops with its log."""
     report = work / f".stage-{stage}.json"
     report.unlink(missing_ok=True)
-    run_env = dict(os.environ if env is None else env)
-    run_env["PYTHONPATH"] = os.pathsep.join(
-        p for p in (str(ROOT), run_env.get("PYTHONPATH", "")) if p)
+    run_env = with_path(os.environ if env is None else env, ROOT)
     cmd = [python, "-m", "benchmarks.rehearsal", "child", str(report), "--",
            *pph_args, "--params", str(params)]
     res = subprocess.run(cmd, cwd=work, env=run_env, capture_output=True, text=True)
