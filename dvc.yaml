@@ -17,6 +17,10 @@
 #   data/README.md; docs/pascal3d.md, "DVC dependencies");
 # - exactly the params it reads.
 # Every path option of a stage command is required, so the cmd names each one.
+# DVC metrics are the headline figures only, so `dvc metrics show` fits a terminal:
+# reports/<model>/metrics.json, each split's five means. The per-category detail beside it
+# (per_category.json), the pseudo-label statistics (filter.json, search.json) and the
+# summary are plain outputs, committed like the metrics (cache: false).
 stages:
   prepare:
     cmd: python -m pph prepare --out data/prepared
@@ -53,7 +57,7 @@ stages:
     cmd: >-
       python -m pph evaluate -r baseline --baseline --no-progress
       --train-data data/prepared/train.parquet --test-data data/prepared/test.parquet
-      --metrics-out reports/baseline/metrics.json
+      --metrics-out reports/baseline/metrics.json --detail-out reports/baseline/per_category.json
       --predictions-out data/baseline/predictions.parquet
     deps:
       - stages/__init__.py
@@ -83,6 +87,8 @@ stages:
       - data
     outs:
       - data/baseline/predictions.parquet
+      - reports/baseline/per_category.json:
+          cache: false
     metrics:
       - reports/baseline/metrics.json:
           cache: false
@@ -133,7 +139,8 @@ stages:
     cmd: >-
       python -m pph evaluate -r r0 --no-progress --model models/r0/model.pt
       --train-data data/prepared/train.parquet --test-data data/prepared/test.parquet
-      --metrics-out reports/r0/metrics.json --predictions-out data/r0/predictions.parquet
+      --metrics-out reports/r0/metrics.json --detail-out reports/r0/per_category.json
+      --predictions-out data/r0/predictions.parquet
     deps:
       - stages/__init__.py
       - stages/evaluate.py
@@ -168,6 +175,8 @@ stages:
       - train.full_labels_no_segmentation
     outs:
       - data/r0/predictions.parquet
+      - reports/r0/per_category.json:
+          cache: false
     metrics:
       - reports/r0/metrics.json:
           cache: false
@@ -248,7 +257,6 @@ stages:
         - filter
       outs:
         - data/${key}/filtered
-      metrics:
         - reports/${key}/filter.json:
             cache: false
 
@@ -287,7 +295,6 @@ stages:
         - search
       outs:
         - data/${key}/targets
-      metrics:
         - reports/${key}/search.json:
             cache: false
 
@@ -352,7 +359,7 @@ stages:
       cmd: >-
         python -m pph evaluate -r ${key} --no-progress --model models/${key}/model.pt
         --train-data data/prepared/train.parquet --test-data data/prepared/test.parquet
-        --metrics-out reports/${key}/metrics.json
+        --metrics-out reports/${key}/metrics.json --detail-out reports/${key}/per_category.json
         --predictions-out data/${key}/predictions.parquet
       deps:
         - stages/__init__.py
@@ -388,6 +395,8 @@ stages:
         - train.full_labels_no_segmentation
       outs:
         - data/${key}/predictions.parquet
+        - reports/${key}/per_category.json:
+            cache: false
       metrics:
         - reports/${key}/metrics.json:
             cache: false
@@ -417,6 +426,7 @@ stages:
       - pipeline/pseudo/__init__.py
       - pipeline/pseudo/io.py
       - pipeline/report/__init__.py
+      - pipeline/report/charts.py
       - pipeline/report/figures.py
       - pipeline/report/gallery.py
       - pipeline/report/summary.py
@@ -431,7 +441,6 @@ stages:
     outs:
       - reports/summary.md:
           cache: false
-    metrics:
       - reports/summary.json:
           cache: false
     plots:

@@ -126,6 +126,8 @@ def stage_commands(out: Path, params: Path) -> list[tuple[str, list[str]]]:
                 str(ROOT / "data/prepared/test.parquet"),
                 "--metrics-out",
                 str(out / "metrics.json"),
+                "--detail-out",
+                str(out / "per_category.json"),
                 "--predictions-out",
                 str(out / "predictions.parquet"),
             ],

@@ -12,7 +12,7 @@ import typer
 
 from pipeline.data.prepared import load_prepared
 from pipeline.errors import DataError
-from pipeline.eval.evaluation import summary_line
+from pipeline.eval.evaluation import headline, summary_line
 from pipeline.eval.predictions import write_predictions
 from pipeline.eval.run import evaluate_baseline, evaluate_model
 from pipeline.nets import build_model
@@ -33,10 +33,13 @@ def command(
     train_data: opt.DataOpt = ...,
     test_data: Annotated[Path, typer.Option(help="prepared test Parquet")] = ...,
     metrics_out: opt.MetricsOutOpt = ...,
+    detail_out: Annotated[
+        Path, typer.Option(help="metrics.json's detail: every metric per category, counts, units")
+    ] = ...,
     predictions_out: Annotated[Path, typer.Option(help="per-sample predictions Parquet")] = ...,
 ) -> None:
-    """Write ``metrics.json`` (test and unlabeled-train, every metric overall and per
-    category) and ``predictions.parquet``."""
+    """Write ``metrics.json`` (the DVC metric: each split's five means), its detail (test and
+    unlabeled-train, every metric overall and per category) and ``predictions.parquet``."""
     cfg, recursion = common.config(), common.recursion
     set_threads(cfg)
     hulls = build_hulls(cfg.data)
@@ -61,5 +64,7 @@ def command(
             common.progress,
         )
     write_predictions(predictions_out, evaluation.predictions, recursion, baseline)
-    write_text(metrics_out, json.dumps(evaluation.metrics, indent=2, sort_keys=True) + "\n")
+    trees = {detail_out: evaluation.metrics, metrics_out: headline(evaluation.metrics)}
+    for path, tree in trees.items():
+        write_text(path, json.dumps(tree, indent=2, sort_keys=True) + "\n")
     typer.echo(summary_line(recursion, evaluation.metrics["test"]))

@@ -17,14 +17,17 @@ from pipeline.hulls import load_hulls
 from pipeline.predict import load_model
 from pipeline.pseudo.io import read_filtered, read_mc
 from pipeline.pseudo.quality import direction_accuracy
-from pipeline.report.figures import class_palette
+from pipeline.report.figures import Mark, class_palette, legend_strip
 from pipeline.report.gallery import (
+    LEGEND,
     STEPS,
     STRIP_SAMPLES,
+    TILE,
     gallery_indices,
     read_step_artifacts,
     recursion_gallery,
     samples_strip,
+    tile_scale,
 )
 from pipeline.report.seeds import LEVER_SEED, SELF_TRAINING_SEED
 from pipeline.report.study import (
@@ -314,7 +317,10 @@ def test_runs_are_read_from_experiment_refs(tmp_path, monkeypatch):
     git("config", "user.email", "t@t")
     git("config", "user.name", "t")
     (tmp_path / "reports" / "r0").mkdir(parents=True)
-    (tmp_path / "reports" / "r0" / "metrics.json").write_text(json.dumps(_metrics(16.0, 12.0)))
+    # today's layout: the headline metrics.json and the full tree beside it, which is read
+    (tmp_path / "reports" / "r0" / "per_category.json").write_text(json.dumps(_metrics(16.0, 12.0)))
+    (tmp_path / "reports" / "r0" / "metrics.json").write_text(json.dumps(
+        {"test": {"mpjpe": 99.0}, "unlabeled": {"mpjpe": 99.0}}))
     git("add", "-A")
     git("commit", "-qm", "exp")
     git("update-ref", "refs/exps/ab/cdef/bench-f10", "HEAD")
@@ -403,7 +409,8 @@ def test_added_recursions_are_read_and_planned(tmp_path):
 def _write_reports(tmp_path, names):
     for i, name in enumerate(names):
         (tmp_path / name).mkdir()
-        (tmp_path / name / "metrics.json").write_text(json.dumps(_metrics(16.0 - i, 12.0 - i)))
+        (tmp_path / name / "per_category.json").write_text(
+            json.dumps(_metrics(16.0 - i, 12.0 - i)))
     return tmp_path
 
 
@@ -412,7 +419,7 @@ def test_run_report_reads_metrics_and_refuses_a_missing_or_broken_one(tmp_path):
     results = read_metrics(reports, ["r0", "r1"])
     assert list(results) == ["baseline", "r0", "r1"] and results["baseline"] is None
     assert read_pseudo_metrics(reports, ["r1"]) == {"r1": {"filter": None, "search": None}}
-    with pytest.raises(DataError, match=r"r2/metrics\.json: missing \(run evaluate for r2\)"):
+    with pytest.raises(DataError, match=r"r2/per_category\.json: missing \(run evaluate for r2\)"):
         read_metrics(reports, ["r0", "r2"])
     (reports / "r1" / "filter.json").write_text("{broken")
     with pytest.raises(DataError, match=r"filter\.json: not valid JSON"):
@@ -422,10 +429,8 @@ def test_run_report_reads_metrics_and_refuses_a_missing_or_broken_one(tmp_path):
 def test_run_report_without_galleries(tmp_path):
     reports = _write_reports(tmp_path, ["r0"])
     results = read_metrics(reports, ["r0"])
-    assert summary_means(results) == {
-        "r0": {split: {m: results["r0"][split][m]["mean"] for m in results["r0"]["test"]
-                       if m != "n_samples"} for split in ("test", "unlabeled")}
-    }
+    means = {"mpjpe": 16.0, "stress": 8.0, "l2_all": 12.0, "l2_vis": 11.5, "miou": 0.5}
+    assert summary_means(results) == {"r0": {"test": means, "unlabeled": means}}
     hulls = load_hulls("synthetic")
     # without recursions with pseudo-labels there is no gallery: no samples are read
     report = build_report(results, {}, None, hulls, tmp_path, "synthetic", 0.1, 4)
@@ -440,7 +445,12 @@ def test_run_report_without_galleries(tmp_path):
     assert report.galleries["recursions.png"][:8] == b"\x89PNG\r\n\x1a\n"
 
 
-HEADER = 20  # the header strip (18 px captions and the top padding) above the tiles
+HEADER = 26  # the header strip (24 px captions and the top padding) above the tiles
+
+
+def _legend_rows(picture: np.ndarray) -> int:
+    """Height of the legend below the tiles: as the legend of the picture's width."""
+    return legend_strip(picture.shape[1], LEGEND).shape[0]
 
 
 def _tile(picture: np.ndarray, row: int, column: int, tile: int):
@@ -450,18 +460,32 @@ def _tile(picture: np.ndarray, row: int, column: int, tile: int):
     return picture[top : top + tile, left : left + tile]
 
 
+def test_legend_strip_wraps_its_entries_to_the_width():
+    marks = [Mark(kind, (200, 30, 30), f"entry {i} {kind}")
+             for i, kind in enumerate(("swatch", "dot", "ring", "arrow", "outline"))]
+    wide, narrow = legend_strip(2000, marks), legend_strip(200, marks)
+    assert wide.shape == (28, 2000, 3) and narrow.shape == (5 * 24 + 4, 200, 3)  # one per row
+    assert (wide[:, :, 0] == 200).any() and (wide == 255).any()  # marks and white text
+    assert not (wide[:, 1000:] != 40).any()  # nothing beyond the entries
+    with pytest.raises(ValueError, match="unknown kind 'star'"):
+        legend_strip(100, [Mark("star", (0, 0, 0), "x")])
+
+
 def test_gallery_shows_each_step_of_the_tiny_run(tiny_pipeline):
     root = tiny_pipeline.root
     hulls = load_model(root / "models/r0/model.pt").hulls
     train = load_prepared(root / "data/prepared/train.parquet", hulls)
     unlabeled = train.subset(~train.is_labeled)
-    scale, n = 2, 5
+    n = 5
+    scale = tile_scale(unlabeled.images.shape[1])
     shown = unlabeled.subset(gallery_indices(len(unlabeled), n))
     steps = read_step_artifacts(root / "data/r1", shown, hulls)
-    picture = recursion_gallery(hulls, shown, steps, scale=scale)
+    picture = recursion_gallery(hulls, shown, steps)
     tile = unlabeled.images.shape[1] * scale
-    assert picture.dtype == np.uint8
-    assert picture.shape == (HEADER + 2 + n * (tile + 2), 2 + len(STEPS) * (tile + 2), 3)
+    assert picture.dtype == np.uint8 and abs(tile - TILE) < unlabeled.images.shape[1]
+    body = HEADER + 2 + n * (tile + 2)
+    assert picture.shape == (body + _legend_rows(picture), 2 + len(STEPS) * (tile + 2), 3)
+    np.testing.assert_array_equal(picture[body:], legend_strip(picture.shape[1], LEGEND))
     mc = read_mc(root / "data/r1/mc", shown, hulls)
     filtered = read_filtered(root / "data/r1/filtered", shown)
     palette = class_palette(hulls.num_classes)
@@ -473,9 +497,10 @@ def test_gallery_shows_each_step_of_the_tiny_run(tiny_pipeline):
             expected = np.repeat(np.repeat(blend.astype(np.uint8), scale, 0), scale, 1)
             np.testing.assert_array_equal(_tile(picture, j, column, tile), expected)
     # the same samples in every recursion: the strip's blocks agree for the same artifacts
-    strip = samples_strip(hulls, shown, {"r1": steps, "again": steps}, scale=scale)
+    strip = samples_strip(hulls, shown, {"r1": steps, "again": steps})
     rows = min(n, STRIP_SAMPLES)
-    assert strip.shape == (HEADER + 2 + rows * (tile + 2), 2 + 5 * (tile + 2), 3)
+    assert strip.shape == (HEADER + 2 + rows * (tile + 2) + _legend_rows(strip),
+                           2 + 5 * (tile + 2), 3)
     for j in range(rows):
         for c in (1, 2):
             np.testing.assert_array_equal(_tile(strip, j, c, tile), _tile(strip, j, c + 2, tile))
@@ -485,8 +510,8 @@ def test_gallery_shows_each_step_of_the_tiny_run(tiny_pipeline):
                           root / "data", "synthetic", 0.5, 5)
     assert sorted(report.galleries) == ["r1.png", "recursions.png", "samples.png"]
     decoded = cv2.imdecode(np.frombuffer(report.galleries["r1.png"], np.uint8), cv2.IMREAD_COLOR)
-    tile = unlabeled.images.shape[1] * 3
-    assert decoded.shape[:2] == (HEADER + 2 + 5 * (tile + 2), 2 + len(STEPS) * (tile + 2))
+    assert decoded.shape[:2] == picture.shape[:2]
+    np.testing.assert_array_equal(decoded[..., ::-1], picture)  # lossless
     assert "![r1 gallery](galleries/r1.png)" in report.summary_md
     assert "![the same samples across recursions](galleries/samples.png)" in report.summary_md
 
@@ -618,6 +643,7 @@ def test_runs_come_from_their_ref_else_their_committed_record(tmp_path, monkeypa
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
     for r, m in (("r0", 16.0), ("r1", 14.5)):
         (tmp_path / "reports" / r).mkdir(parents=True)
+        # a run from before the headline/detail split: its full tree is in metrics.json
         (tmp_path / "reports" / r / "metrics.json").write_text(json.dumps(_metrics(m, 12.0)))
     git("add", "-A")
     git("commit", "-qm", "exp")

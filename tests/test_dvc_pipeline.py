@@ -103,10 +103,12 @@ def test_status_clean_and_metrics_complete(repo):
     assert "up to date" in res.stdout, res.stdout
     for name in ("baseline", "r0", "r1", "r2", "r3"):
         metrics = json.loads((repo / "reports" / name / "metrics.json").read_text())
+        detail = json.loads((repo / "reports" / name / "per_category.json").read_text())
         for split in ("test", "unlabeled"):
+            assert list(metrics[split]) == sorted(METRICS)  # the headline: five means
             for m in METRICS:
-                assert "mean" in metrics[split][m] and "per_category" in metrics[split][m]
-                assert len(metrics[split][m]["per_category"]) == 5
+                assert metrics[split][m] == detail[split][m]["mean"]
+                assert len(detail[split][m]["per_category"]) == 5
             assert metrics[split]["mpjpe"]["mean"] > 0
     for name in ("r1", "r2", "r3"):
         for f in ("filter.json", "search.json", "train_log.csv"):

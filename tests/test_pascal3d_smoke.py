@@ -63,7 +63,7 @@ def _backbone(path) -> dict[str, torch.Tensor]:
 
 def test_frozen_resnet50_whole_dag(repo):
     _exp_run(repo, *ONE_RECURSION)
-    metrics = json.loads((repo / "reports/r1/metrics.json").read_text())
+    metrics = json.loads((repo / "reports/r1/per_category.json").read_text())
     assert len(metrics["test"]["mpjpe"]["per_category"]) == 12
     assert (repo / "reports/summary.md").is_file() and (repo / "reports/galleries/r1.png").is_file()
     r0, r1 = _backbone(repo / "models/r0/model.pt"), _backbone(repo / "models/r1/model.pt")
@@ -81,13 +81,14 @@ def test_fine_tuned_resnet50_whole_dag(repo):
     moved = [k for k in r0 if k.endswith("running_mean") and r0[k].any()]
     assert moved  # BatchNorm statistics were updated in training
     assert any(not torch.equal(r0[k], r1[k]) for k in r0)  # and the weights trained
-    assert json.loads((repo / "reports/r1/metrics.json").read_text())["test"]["n_samples"] == 24
+    detail = json.loads((repo / "reports/r1/per_category.json").read_text())
+    assert detail["test"]["n_samples"] == 24
 
 
 def test_the_documented_100_percent_command(repo):
     _exp_run(repo, "-S", "model.freeze_backbone=false", "-S", "data.labeled_fraction=1.0",
              targets=("evaluate_r0",))
-    metrics = json.loads((repo / "reports/r0/metrics.json").read_text())
+    metrics = json.loads((repo / "reports/r0/per_category.json").read_text())
     assert metrics["test"]["n_samples"] == 24
     show = json.loads(dvc("exp", "show", "--json", cwd=repo).stdout)
     assert "labeled_fraction" in json.dumps(show)  # the experiment was saved

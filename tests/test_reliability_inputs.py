@@ -19,6 +19,7 @@ import pyarrow as pa
 import pytest
 import torch
 import yaml
+from defaults import committed_params
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import stats
@@ -266,7 +267,7 @@ def test_train_refuses_a_model_the_network_cannot_build(tiny, tmp_path):
 
 def test_refuses_an_unknown_key_in_a_params_file(tiny, tmp_path):
     params = tmp_path / "params.yaml"
-    tree = yaml.safe_load((ROOT / "params.yaml").read_text())
+    tree = yaml.safe_load(committed_params().read_text())
     tree["data"]["sead"] = 1  # a typo of data.seed
     params.write_text(yaml.safe_dump(tree))
     res = tiny.run("prepare", "--out", "x", cwd=tmp_path, params=params)
@@ -379,8 +380,8 @@ def run_evaluate(tiny, cwd: Path, model: Path, sets=()):
     return tiny.run("evaluate", "-r", "r0", "--no-progress", "--model", str(model),
                     "--train-data", str(prepared(tiny)),
                     "--test-data", str(tiny.root / "data/prepared/test.parquet"),
-                    "--metrics-out", "metrics.json", "--predictions-out", "predictions.parquet",
-                    cwd=cwd, sets=(*tiny.sets, *sets))
+                    "--metrics-out", "metrics.json", "--detail-out", "per_category.json",
+                    "--predictions-out", "predictions.parquet", cwd=cwd, sets=(*tiny.sets, *sets))
 
 
 def test_evaluate_refuses_a_checkpoint_of_another_model_configuration(tiny, tmp_path):
@@ -388,7 +389,7 @@ def test_evaluate_refuses_a_checkpoint_of_another_model_configuration(tiny, tmp_
     assert_refused(run_evaluate(tiny, tmp_path, model, sets=("model.d_model=64",)), str(model),
                    "field model_args.d_model: checkpoint has 96",
                    "the configuration expects 64")
-    assert no_outputs(tmp_path, "metrics.json", "predictions.parquet")
+    assert no_outputs(tmp_path, "metrics.json", "per_category.json", "predictions.parquet")
 
 
 class _Payload:

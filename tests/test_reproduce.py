@@ -26,14 +26,9 @@ from pph.tools.environment import RECORD, environment_record, installed_versions
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _metrics(mpjpe: float, l2: float, car: float = 1.0) -> dict:
-    return {
-        "test": {
-            "mpjpe": {"mean": mpjpe, "per_category": {"car": car}},
-            "l2_all": {"mean": l2, "per_category": {"car": car}},
-            "n_samples": 3,
-        }
-    }
+def _metrics(mpjpe: float, l2: float) -> dict:
+    """A ``metrics.json`` as evaluate writes it: each split's means."""
+    return {"test": {"mpjpe": mpjpe, "l2_all": l2}, "unlabeled": {"mpjpe": mpjpe + 1.0}}
 
 
 def test_flatten_and_moved_figures_name_every_changed_leaf():
@@ -150,7 +145,7 @@ def test_reproduce_fails_when_a_committed_metric_is_edited_by_hand(committed_rep
     path.write_text(json.dumps(_metrics(15.25, 11.0)))
     res = _reproduce(committed_repo)
     assert res.returncode == 1
-    assert "reports/r1/metrics.json:test.mpjpe.mean: 15 -> 15.25 (+0.25" in res.stdout
+    assert "reports/r1/metrics.json:test.mpjpe: 15 -> 15.25 (+0.25" in res.stdout
     # within 2 seed sigmas (final std 1.1) but not within 0.1
     assert _reproduce(committed_repo, "--tolerance", "2").returncode == 0
     res = _reproduce(committed_repo, "--tolerance", "0.1")

@@ -11,6 +11,8 @@ Every metric is averaged per category, then unweighted over categories.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
 from pipeline.data.prepared import PreparedData
@@ -114,6 +116,17 @@ def check_metrics(result: dict, n_expected: int, where: str) -> None:
     for name in METRICS:
         if name not in result or "mean" not in result[name] or "per_category" not in result[name]:
             raise DataError(f"{where}: metric {name} missing")
+
+
+def headline(metrics: Mapping[str, dict | None]) -> dict[str, dict[str, float | None]]:
+    """The figures a reader compares first: per evaluated split of :func:`evaluate`'s trees,
+    each metric's mean over categories (what ``metrics.json``, the DVC metric, holds; the
+    per-category detail, sample counts and units stay in the full trees)."""
+    return {
+        split: {name: result[name]["mean"] for name in METRICS}
+        for split, result in metrics.items()
+        if result
+    }
 
 
 def summary_line(name: str, result: dict) -> str:

@@ -68,15 +68,17 @@ def curves_markdown(records: list[dict[str, Any]]) -> str:
 
 def plot_learning_curves(records: list[dict[str, Any]]) -> bytes:
     """PNG: validation (dashed) and test (solid) 2D L2 and MPJPE against steps, one colour per
-    curve."""
+    curve; the legend names each curve once and the two line styles."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
-    from pipeline.report.study import _finish
+    from pipeline.eval.evaluation import UNITS
+    from pipeline.report.charts import finish, unit_label
 
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.9))
     for i, record in enumerate(sorted(records,
                                       key=lambda r: (schedule(r), r["labeled_fraction"]))):
         colour = f"C{i}"
@@ -84,15 +86,19 @@ def plot_learning_curves(records: list[dict[str, Any]]) -> bytes:
         for ax, metric in zip(axes, ("l2_all", "mpjpe"), strict=True):
             for split, style in (("test", "-"), ("val", "--")):
                 values = [p[split].get(metric) for p in record["points"]]
+                label = f"{record['labeled_fraction']:.0%} {schedule(record)}"
                 ax.plot(steps, [float("nan") if v is None else v for v in values], style,
-                        marker="o", color=colour,
-                        label=f"{record['labeled_fraction']:.0%} {schedule(record)} {split}")
+                        marker="o", color=colour, label=label if split == "test" else None)
+    for style, split in (("-", "test"), ("--", "validation")):
+        axes[0].add_line(Line2D([], [], color="k", ls=style, label=split))
     budgets = sorted({p["steps"] for record in records for p in record["points"]})
-    for ax, title in zip(axes, ("2D L2 (all), px", "MPJPE, px"), strict=True):
+    for ax, metric, title in zip(axes, ("l2_all", "mpjpe"), ("2D L2 (all)", "MPJPE"),
+                                 strict=True):
         ax.set_xscale("log", base=2)
         ax.set_xticks(budgets, [str(b) for b in budgets])
         ax.minorticks_off()
         ax.set_xlabel("training steps")
+        ax.set_ylabel(unit_label(UNITS[metric]))
         ax.set_title(title)
         ax.grid(alpha=0.3)
-    return _finish(fig, axes)
+    return finish(fig, axes, columns=4)

@@ -6,7 +6,9 @@ opens a window.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -90,19 +92,71 @@ def grid(tiles: list[np.ndarray], columns: int, pad: int = 2) -> np.ndarray:
     return out
 
 
+FONT = cv2.FONT_HERSHEY_SIMPLEX
+TEXT_SCALE = 0.5  # captions, headers and legends: about 11 px cap height
+TEXT_COLOUR = (255, 255, 255)
+
+
 def put_label(tile: np.ndarray, text: str) -> np.ndarray:
-    """Write a short caption in the tile's top-left corner."""
+    """Write a short caption in white on a dark box in the tile's top-left corner."""
     tile = np.ascontiguousarray(tile)
-    cv2.putText(tile, text, (3, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 2, cv2.LINE_AA)
-    cv2.putText(
-        tile, text, (3, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1, cv2.LINE_AA
-    )
+    (w, h), base = cv2.getTextSize(text, FONT, TEXT_SCALE, 1)
+    cv2.rectangle(tile, (0, 0), (w + 7, h + base + 6), (25, 25, 25), -1)
+    cv2.putText(tile, text, (3, h + 3), FONT, TEXT_SCALE, TEXT_COLOUR, 1, cv2.LINE_AA)
     return tile
 
 
+class Mark(NamedTuple):
+    """One legend entry: how the mark is drawn (``swatch``, ``dot``, ``ring``, ``arrow`` or
+    ``outline``), its RGB colour and what it means."""
+
+    kind: str
+    colour: tuple[int, int, int]
+    text: str
+
+
+def _draw_mark(strip: np.ndarray, mark: Mark, x: int, cy: int) -> None:
+    if mark.kind == "swatch":
+        cv2.rectangle(strip, (x, cy - 6), (x + 12, cy + 6), mark.colour, -1)
+    elif mark.kind in ("dot", "ring"):
+        cv2.circle(strip, (x + 6, cy), 4, mark.colour, -1 if mark.kind == "dot" else 1, cv2.LINE_AA)
+    elif mark.kind == "arrow":
+        cv2.arrowedLine(strip, (x, cy + 4), (x + 12, cy - 4), mark.colour, 1, cv2.LINE_AA,
+                        tipLength=0.4)
+    elif mark.kind == "outline":
+        cv2.rectangle(strip, (x - 1, cy - 7), (x + 13, cy + 7), (90, 90, 90), -1)
+        cv2.rectangle(strip, (x + 1, cy - 5), (x + 11, cy + 5), mark.colour, 1)
+    else:
+        raise ValueError(f"legend mark: unknown kind {mark.kind!r}")
+
+
+def legend_strip(width: int, marks: Sequence[Mark], row: int = 24) -> np.ndarray:
+    """RGB strip ``width`` wide, dark like the headers: each mark followed by its meaning,
+    wrapped onto as many rows as the width needs."""
+    placed: list[tuple[Mark, int, int]] = []
+    x, y = 8, 0
+    for mark in marks:
+        (w, _), _ = cv2.getTextSize(mark.text, FONT, TEXT_SCALE, 1)
+        entry = 18 + w
+        if x > 8 and x + entry > width - 8:
+            x, y = 8, y + 1
+        placed.append((mark, x, y))
+        x += entry + 22
+    strip = np.full(((y + 1) * row + 4, width, 3), 40, np.uint8)
+    for mark, x, y in placed:
+        cy = 2 + y * row + row // 2
+        _draw_mark(strip, mark, x, cy)
+        cv2.putText(strip, mark.text, (x + 18, cy + 5), FONT, TEXT_SCALE, TEXT_COLOUR, 1,
+                    cv2.LINE_AA)
+    return strip
+
+
 def encode_png(rgb: np.ndarray) -> bytes:
-    """An RGB image as PNG file contents."""
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
+    """An RGB image as PNG file contents (zlib's strongest level: lossless, a quarter of the
+    default level's bytes on the galleries)."""
+    ok, buf = cv2.imencode(
+        ".png", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 9]
+    )
     if not ok:  # pragma: no cover
         raise ValueError("encode_png: encoding failed")
     return buf.tobytes()

@@ -3,7 +3,7 @@
 :func:`gallery_indices` picks evenly spaced unlabeled training samples; the unlabeled set is
 the same in every recursion, so every gallery shows the same samples and a person can flip
 between recursions. Per recursion (:func:`recursion_gallery`) one row per sample, one column
-per step of paper sec. 4.1-4.2, a header row naming them:
+per step of paper sec. 4.1-4.2, a header row naming them and a legend of the marks below:
 
 1. the image (category in the corner);
 2. MC certainty: the MC labels ``M`` where the Welch test is certain, green where not;
@@ -38,7 +38,18 @@ from pipeline.pseudo.io import (
     read_mc,
     read_targets,
 )
-from pipeline.report.figures import class_palette, draw_keypoints, grid, overlay_labels, put_label
+from pipeline.report.figures import (
+    FONT,
+    TEXT_COLOUR,
+    TEXT_SCALE,
+    Mark,
+    class_palette,
+    draw_keypoints,
+    grid,
+    legend_strip,
+    overlay_labels,
+    put_label,
+)
 
 STEPS = (
     "image",
@@ -52,7 +63,19 @@ STEPS = (
 PREDICTION_COLOUR = (255, 60, 60)
 TARGET_COLOUR = (60, 120, 255)
 TRUTH_COLOUR = (60, 220, 60)
+ARROW_COLOUR = (255, 255, 0)
 STRIP_SAMPLES = 4
+TILE = 192  # display side of a tile: images are upscaled by TILE // size (at least 1)
+LEGEND = (
+    Mark("swatch", (40, 255, 40), "uncertain pixel (MC-dropout Welch test)"),
+    Mark("swatch", (200, 120, 60), "plane label (a colour per hull plane)"),
+    Mark("outline", (255, 255, 255), "hull plane of the keypoints"),
+    Mark("dot", PREDICTION_COLOUR, "predicted keypoint"),
+    Mark("dot", TARGET_COLOUR, "search target"),
+    Mark("arrow", ARROW_COLOUR, "moved by the search"),
+    Mark("dot", TRUTH_COLOUR, "true keypoint"),
+    Mark("ring", TRUTH_COLOUR, "true keypoint, hidden"),
+)
 
 
 class StepArtifacts(NamedTuple):
@@ -77,20 +100,24 @@ def read_step_artifacts(recursion_dir: Path, shown: PreparedData, hulls: HullSet
     )
 
 
-def _header(text: str, width: int, height: int = 18) -> np.ndarray:
+def tile_scale(size: int) -> int:
+    """Upscaling of a ``size`` px image to about :data:`TILE` px (1 for large images)."""
+    return max(1, TILE // size)
+
+
+def _header(text: str, width: int, height: int = 24) -> np.ndarray:
     tile = np.full((height, width, 3), 40, np.uint8)
-    cv2.putText(
-        tile, text, (4, height - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA
-    )
+    cv2.putText(tile, text, (5, height - 7), FONT, TEXT_SCALE, TEXT_COLOUR, 1, cv2.LINE_AA)
     return tile
 
 
 def _rows(tiles: list[list[np.ndarray]], headers: Sequence[str]) -> np.ndarray:
-    """A header strip above a grid of equally sized tiles, ``len(headers)`` per row."""
+    """A header strip above a grid of equally sized tiles, ``len(headers)`` per row, and the
+    :data:`LEGEND` of their marks below."""
     width = tiles[0][0].shape[1]
     heads = grid([_header(h, width) for h in headers], columns=len(headers))
     body = grid([t for row in tiles for t in row], columns=len(headers))
-    return np.concatenate([heads[:-2], body], axis=0)
+    return np.concatenate([heads[:-2], body, legend_strip(body.shape[1], LEGEND)], axis=0)
 
 
 def _predicted_planes(
@@ -125,7 +152,7 @@ def _search_tile(
                 big,
                 (int(p0[0]), int(p0[1])),
                 (int(p1[0]), int(p1[1])),
-                (255, 255, 0),
+                ARROW_COLOUR,
                 1,
                 cv2.LINE_AA,
                 tipLength=0.3,
@@ -138,11 +165,11 @@ def step_tiles(
     shown: PreparedData,
     steps: StepArtifacts,
     j: int,
-    scale: int = 3,
+    scale: int,
     columns: Sequence[str] = STEPS,
 ) -> list[np.ndarray]:
-    """The tiles of sample ``j`` of ``shown`` for ``columns`` (names of :data:`STEPS`); only
-    those are drawn."""
+    """The tiles of sample ``j`` of ``shown``, upscaled by ``scale``, for ``columns`` (names of
+    :data:`STEPS`); only those are drawn."""
     category = shown.categories[j]
     image = shown.images[j]
     palette = class_palette(hulls.num_classes)
@@ -195,17 +222,16 @@ def step_tiles(
     return [draw[name]() for name in columns]
 
 
-def recursion_gallery(
-    hulls: HullSet, shown: PreparedData, steps: StepArtifacts, scale: int = 3
-) -> np.ndarray:
+def recursion_gallery(hulls: HullSet, shown: PreparedData, steps: StepArtifacts) -> np.ndarray:
     """RGB ``uint8`` picture: :data:`STEPS` for every sample of ``shown`` (the
     :func:`gallery_indices` subset of the unlabeled samples) from its ``steps``."""
+    scale = tile_scale(shown.images.shape[1])
     rows = [step_tiles(hulls, shown, steps, j, scale) for j in range(len(shown))]
     return _rows(rows, STEPS)
 
 
 def samples_strip(
-    hulls: HullSet, shown: PreparedData, steps: dict[str, StepArtifacts], scale: int = 3
+    hulls: HullSet, shown: PreparedData, steps: dict[str, StepArtifacts]
 ) -> np.ndarray:
     """The first :data:`STRIP_SAMPLES` samples of ``shown`` across recursions (``steps`` by
     recursion name): the ground truth, then per recursion its pseudo-label (after agreement)
@@ -213,7 +239,7 @@ def samples_strip(
     headers = ["ground truth"] + [
         f"{name} {step}" for name in steps for step in ("after agreement", "search")
     ]
-    rows = []
+    rows, scale = [], tile_scale(shown.images.shape[1])
     for j in range(min(STRIP_SAMPLES, len(shown))):
         first = next(iter(steps.values()))
         (truth,) = step_tiles(hulls, shown, first, j, scale, ("ground truth",))

@@ -167,7 +167,8 @@ def outside_tolerance(
     """Test-split means of each recursion that moved by more than ``k`` seed sigmas.
 
     Args:
-        committed, new: ``{recursion: metrics.json tree}`` (``r0``, ``r1``, ...).
+        committed, new: ``{recursion: metrics.json}`` (``r0``, ``r1``, ...), each
+            ``{split: {metric: mean}}`` (:func:`pipeline.eval.evaluation.headline`).
         sigmas: :func:`seed_sigmas`; recursion 0 uses ``"r0"``, later ones ``"final"``.
         k: allowed distance in standard deviations (> 0).
     Returns:
@@ -179,8 +180,8 @@ def outside_tolerance(
         if rec not in new:
             raise KeyError(f"recursion {rec}: no metrics in the new run")
         for metric, sig in sorted(sigmas.items()):
-            old = (committed[rec].get("test") or {}).get(metric, {}).get("mean")
-            cur = (new[rec].get("test") or {}).get(metric, {}).get("mean")
+            old = (committed[rec].get("test") or {}).get(metric)
+            cur = (new[rec].get("test") or {}).get(metric)
             if old is None or cur is None:
                 continue
             sigma = sig["r0"] if rec == "r0" else sig["final"]

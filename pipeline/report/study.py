@@ -12,7 +12,6 @@ benchmark report`` collects the runs (pph/tools/bench_runs.py).
 
 from __future__ import annotations
 
-import io
 import itertools
 import math
 from dataclasses import dataclass
@@ -20,6 +19,9 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.eval.evaluation import UNITS
+from pipeline.eval.metrics import SOURCE_PX
+from pipeline.report.charts import finish, unit_label
 from pipeline.report.seeds import (
     LEVER_SEED,
     PAIRED_METRICS,
@@ -456,29 +458,12 @@ def _pseudo_tables(s: dict) -> list[str]:
     return lines
 
 
-def _png(fig) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, metadata={"Software": None})
-    return buf.getvalue()
-
-
 def _style_recursion_axis(ax) -> None:
     from matplotlib.ticker import MaxNLocator
 
     ax.set_xlabel("recursion")
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.grid(alpha=0.3)
-
-
-def _finish(fig, axes) -> bytes:
-    """Legend on the first panel, tight layout, PNG bytes; the figure is closed."""
-    import matplotlib.pyplot as plt
-
-    axes[0].legend(fontsize=8)
-    fig.tight_layout()
-    data = _png(fig)
-    plt.close(fig)
-    return data
 
 
 def plot_test_curves(summary: dict[str, Any], specs: list[RunSpec]) -> bytes:
@@ -505,8 +490,9 @@ def plot_test_curves(summary: dict[str, Any], specs: list[RunSpec]) -> bytes:
             if v is not None:
                 ax.axhline(v, ls="--", color="k", lw=1, label="100 % (r0)")
         ax.set_title(LABELS[m])
+        ax.set_ylabel(unit_label(UNITS[m]))
         _style_recursion_axis(ax)
-    return _finish(fig, axes)
+    return finish(fig, axes)
 
 
 def plot_unlabeled_curves(summary: dict[str, Any], specs: list[RunSpec]) -> bytes:
@@ -518,12 +504,13 @@ def plot_unlabeled_curves(summary: dict[str, Any], specs: list[RunSpec]) -> byte
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = [("unlabeled", "l2_all", "2D L2 (all), model"), ("unlabeled", "mpjpe", "MPJPE"),
-              ("unlabeled", "miou", "mIoU"),
-              ("pseudo", "certain_accuracy", "certain-pixel accuracy"),
-              ("pseudo", "target_error_after_px", "2D target error (after search)")]
+    panels = [("unlabeled", "l2_all", "2D L2 (all), model", UNITS["l2_all"]),
+              ("unlabeled", "mpjpe", "MPJPE", UNITS["mpjpe"]),
+              ("unlabeled", "miou", "mIoU", UNITS["miou"]),
+              ("pseudo", "certain_accuracy", "certain-pixel accuracy", UNITS["miou"]),
+              ("pseudo", "target_error_after_px", "2D target error (after search)", SOURCE_PX)]
     fig, axes = plt.subplots(1, len(panels), figsize=(3.7 * len(panels), 3.4))
-    for ax, (part, key, title) in zip(axes, panels, strict=True):
+    for ax, (part, key, title, unit) in zip(axes, panels, strict=True):
         for s in specs:
             c = summary["runs"].get(s.name)
             if c is None or s.group != "fraction" or s.labeled_fraction >= 1.0:
@@ -532,8 +519,9 @@ def plot_unlabeled_curves(summary: dict[str, Any], specs: list[RunSpec]) -> byte
             y = [np.nan if v is None else v for v in c[part][key]]
             ax.plot(x, y, marker="o", label=f"{s.labeled_fraction:.0%}")
         ax.set_title(title, fontsize=10)
+        ax.set_ylabel(unit_label(unit))
         _style_recursion_axis(ax)
-    return _finish(fig, axes)
+    return finish(fig, axes)
 
 
 def plane_choice_stats(categories: list[str], chosen_plane: list[np.ndarray],

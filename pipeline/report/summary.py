@@ -1,7 +1,8 @@
 """What ``pph report`` writes, from the per-recursion reports and pseudo-label artifacts.
 
-:func:`read_metrics` and :func:`read_pseudo_metrics` read ``reports/<name>/metrics.json``,
-``filter.json`` and ``search.json``; :func:`build_report` returns the contents of
+:func:`read_metrics` and :func:`read_pseudo_metrics` read ``reports/<name>/per_category.json``
+(evaluate's full tree beside the headline ``metrics.json``), ``filter.json`` and
+``search.json``; :func:`build_report` returns the contents of
 ``summary.md`` (the paper's table per recursion and per category), ``summary.json`` (means),
 ``recursions.csv`` (for ``dvc plots``) and of ``galleries/`` (``recursions.png``, metrics
 against recursion, and ``<rK>.png`` per recursion with pseudo-labels). Nothing is written.
@@ -16,7 +17,7 @@ from typing import NamedTuple
 
 from pipeline.data.prepared import PreparedData
 from pipeline.errors import DataError
-from pipeline.eval.evaluation import METRICS
+from pipeline.eval.evaluation import METRICS, headline
 from pipeline.hulls import HullSet
 from pipeline.report.figures import encode_png
 from pipeline.report.gallery import (
@@ -57,14 +58,18 @@ def read_json(path: Path) -> dict | None:
         raise DataError(f"{path}: not valid JSON") from None
 
 
+DETAIL = "per_category.json"  # evaluate's full tree beside the headline metrics.json
+
+
 def read_metrics(reports: Path, names: Sequence[str]) -> dict[str, dict | None]:
-    """``baseline`` (None when not evaluated) then each of ``names``' ``metrics.json``;
-    :class:`DataError` when a recursion's is missing."""
-    results = {"baseline": read_json(reports / "baseline" / "metrics.json")}
+    """``baseline`` (None when not evaluated) then each of ``names``' evaluation tree (its
+    ``per_category.json``: every metric's mean and per-category figures); :class:`DataError`
+    when a recursion's is missing."""
+    results = {"baseline": read_json(reports / "baseline" / DETAIL)}
     for name in names:
-        result = read_json(reports / name / "metrics.json")
+        result = read_json(reports / name / DETAIL)
         if result is None:
-            raise DataError(f"{reports / name / 'metrics.json'}: missing (run evaluate for {name})")
+            raise DataError(f"{reports / name / DETAIL}: missing (run evaluate for {name})")
         results[name] = result
     return results
 
@@ -83,11 +88,7 @@ def read_pseudo_metrics(reports: Path, names: Sequence[str]) -> dict[str, dict]:
 def summary_means(results: dict[str, dict | None]) -> dict[str, dict]:
     """``{model: {split: {metric: mean}}}`` of the evaluated models and splits."""
     return {
-        name: {
-            split: {metric: result[split][metric]["mean"] for metric in METRICS}
-            for split in SPLITS
-            if result and result.get(split)
-        }
+        name: headline({split: result.get(split) for split in SPLITS})
         for name, result in results.items()
         if result
     }

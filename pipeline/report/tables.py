@@ -5,12 +5,12 @@ stages; nothing here trains or predicts."""
 
 from __future__ import annotations
 
-import io
 from typing import Any
 
 import numpy as np
 
-from pipeline.eval.evaluation import METRICS
+from pipeline.eval.evaluation import METRICS, UNITS
+from pipeline.report.charts import finish, unit_label
 
 LABELS = {
     "mpjpe": "MPJPE",
@@ -127,7 +127,7 @@ def plot_recursions(rows: list[dict]) -> bytes:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(METRICS), figsize=(3.2 * len(METRICS), 2.8), dpi=100)
+    fig, axes = plt.subplots(1, len(METRICS), figsize=(3.2 * len(METRICS), 3.2), dpi=100)
     x = [r["recursion"] for r in rows]
     for ax, m in zip(axes, METRICS, strict=True):
         for prefix, style, label in (("", "-o", "test"), ("unlabeled_", "--s", "unlabeled train")):
@@ -135,11 +135,7 @@ def plot_recursions(rows: list[dict]) -> bytes:
             ax.plot(x, y, style, label=label)
         ax.set_title(LABELS[m])
         ax.set_xlabel("recursion")
+        ax.set_ylabel(unit_label(UNITS[m]))
         ax.set_xticks(x)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", metadata={"Software": None})
-    plt.close(fig)
-    return buf.getvalue()
+    return finish(fig, axes, dpi=100)

@@ -25,7 +25,10 @@ from pph.config import _flatten as flatten_params  # dotted leaves, lists as val
 
 RUNS = Path("reports/benchmark/runs")
 RECURSIONS = ("r0", "r1", "r2", "r3")
-STAGE_FILES = {"metrics": "metrics.json", "filter": "filter.json", "search": "search.json"}
+# evaluate's full tree is per_category.json; runs made before the headline/detail split kept
+# the same tree in metrics.json, which is read when a ref has no per_category.json
+STAGE_FILES = {"metrics": ("per_category.json", "metrics.json"), "filter": ("filter.json",),
+               "search": ("search.json",)}
 
 
 def git(*args: str, check: bool = True) -> subprocess.CompletedProcess:
@@ -59,13 +62,15 @@ def read_run(ref: str, recursions: tuple[str, ...] = RECURSIONS) -> dict[str, di
     run: dict[str, dict] = {}
     for r in recursions:
         parts = {}
-        for key, fname in STAGE_FILES.items():
-            proc = git("show", f"{ref}:reports/{r}/{fname}", check=False)
-            if proc.returncode == 0:
-                try:
-                    parts[key] = json.loads(proc.stdout)
-                except json.JSONDecodeError as exc:
-                    raise UserError(f"{ref}:reports/{r}/{fname}: not JSON ({exc})") from None
+        for key, names in STAGE_FILES.items():
+            for fname in names:
+                proc = git("show", f"{ref}:reports/{r}/{fname}", check=False)
+                if proc.returncode == 0:
+                    try:
+                        parts[key] = json.loads(proc.stdout)
+                    except json.JSONDecodeError as exc:
+                        raise UserError(f"{ref}:reports/{r}/{fname}: not JSON ({exc})") from None
+                    break
         if "metrics" in parts:
             run[r] = parts
     return run
