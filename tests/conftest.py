@@ -25,9 +25,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+from defaults import committed_params
 
 ROOT = Path(__file__).resolve().parents[1]
-PARAMS = ROOT / "params.yaml"
+PARAMS = committed_params()
 
 # 40 train samples (10 labeled), 20 test samples, 32 x 32 images; 4 epochs so that a killed
 # training run has epochs left to resume; one torch thread (robust timing on shared cores).

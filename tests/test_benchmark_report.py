@@ -9,6 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from defaults import committed_params
 
 from pipeline import UNCERTAIN
 from pipeline.data.prepared import load_prepared
@@ -389,7 +390,7 @@ def test_added_recursions_are_read_and_planned(tmp_path):
     assert recursions_of(RunSpec("x", "ablation", "x", 0.1, overrides=spec.overrides,
                                  targets=("evaluate@r5",))) == ("r5",)
     params = tmp_path / "params.yaml"
-    shutil.copy("params.yaml", params)
+    shutil.copy(committed_params(), params)
     argv = exp_command(spec)
     sets = [v for k, v in itertools.pairwise(argv) if k == "-S"]
     assert [s for s in sets if s.startswith("++")] == [
@@ -536,7 +537,7 @@ def test_a_run_made_with_other_settings_than_the_plan_is_found(tmp_path, monkeyp
         return mismatch(ref_params(ref), spec)
 
     spec = next(s for s in plan() if s.name == "bench-no-search")
-    with open("params.yaml") as fh:
+    with open(committed_params()) as fh:
         params = yaml.safe_load(fh)
     head = copy.deepcopy(params)
     for setting in exp_settings(spec):
@@ -605,7 +606,7 @@ def test_runs_come_from_their_ref_else_their_committed_record(tmp_path, monkeypa
     def git(*args):
         subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
 
-    with open("params.yaml") as fh:
+    with open(committed_params()) as fh:
         head = yaml.safe_load(fh)
     shutil.copytree("profiles", tmp_path / "profiles")
     git("init", "-q")

@@ -7,6 +7,7 @@ import typing
 from pathlib import Path
 
 import pytest
+from defaults import committed_params
 
 from pipeline.train.engine import TrainArgs
 from pipeline.train.losses import LossWeights
@@ -16,7 +17,7 @@ from pph.data import build_hulls
 from pph.tools.profile import command_for, hydra_value
 
 ROOT = Path(__file__).resolve().parents[1]
-PARAMS = ROOT / "params.yaml"
+PARAMS = committed_params()
 PROFILES = sorted(p.stem for p in (ROOT / "profiles").glob("*.yaml"))
 
 

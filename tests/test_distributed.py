@@ -31,6 +31,7 @@ from typing import NamedTuple
 import numpy as np
 import pytest
 import torch
+from defaults import committed_params
 
 from pipeline.errors import UserError
 from pipeline.runtime.distributed import (
@@ -43,7 +44,7 @@ from pipeline.runtime.distributed import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-PARAMS = ROOT / "params.yaml"
+PARAMS = committed_params()
 SETS = (
     "data.n_train_per_category=8", "data.n_test_per_category=4", "data.labeled_fraction=0.25",
     "data.image_size=32", "train.epochs=1", "train.steps_per_epoch=3", "train.batch_size=8",

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import fixtures_pascal3d as F
 import pytest
+from defaults import committed_params
 
 from pipeline.eval.evaluation import METRICS
 from pipeline.hulls import load_hulls
@@ -61,6 +62,7 @@ def snapshot(dst: Path) -> Path:
         if src.is_file():
             (dst / name.decode()).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, dst / name.decode())
+    shutil.copy(committed_params(), dst / "params.yaml")  # the defaults, not a profile's values
     remote = dst.parent / "remote"
     sh("git", "init", "-q", cwd=dst)
     sh(sys.executable, "-m", "dvc", "remote", "add", "-d", "-f", "local", str(remote), cwd=dst)
@@ -109,7 +111,7 @@ def test_status_clean_and_metrics_complete(repo):
             for m in METRICS:
                 assert metrics[split][m] == detail[split][m]["mean"]
                 assert len(detail[split][m]["per_category"]) == 5
-            assert metrics[split]["mpjpe"]["mean"] > 0
+            assert metrics[split]["mpjpe"] > 0
     for name in ("r1", "r2", "r3"):
         for f in ("filter.json", "search.json", "train_log.csv"):
             assert (repo / "reports" / name / f).is_file()

@@ -1,11 +1,11 @@
 """mc_certainty against a per-pixel loop reference (scipy softmax + scipy Welch test)."""
 
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from defaults import committed_params
 from scipy import special, stats
 
 from pipeline.pseudo.mc import MCResult, mc_certainty, mean_softmax
@@ -141,7 +141,7 @@ def test_the_welch_level_tightens_by_recursion_depth():
     from pph.config import ConfigError, load_config
     from stages.infer import infer_alpha
 
-    params = Path(__file__).resolve().parents[1] / "params.yaml"
+    params = committed_params()
     cfg = load_config(params, ["infer.alpha=0.05", "infer.alpha_decay=0.2"])
     level = 0.05
     for name in cfg.recursion_names()[1:]:
@@ -166,7 +166,7 @@ def test_infer_names_the_params_file_it_read(tmp_path):
     import sys
 
     params = tmp_path / "mine.yaml"
-    params.write_text((Path(__file__).resolve().parents[1] / "params.yaml").read_text())
+    params.write_text(committed_params().read_text())
     res = subprocess.run(
         [sys.executable, "-m", "pph", "infer", "-r", "r7", "--params", str(params),
          "--model", "none.pt", "--data", "none.parquet", "--out", "mc", "--no-progress"],

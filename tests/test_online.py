@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
+from defaults import committed_params
 
 from pipeline.errors import DataError
 from pipeline.hulls import load_hulls
@@ -145,7 +144,7 @@ def test_the_train_stage_reads_the_online_settings():
     from pph.config import ConfigError, load_config
     from stages.train import online_args
 
-    params = Path(__file__).resolve().parents[1] / "params.yaml"
+    params = committed_params()
     assert online_args(load_config(params), "r1") is None  # off by default
     on = load_config(params, ["search.online=true", "search.online_every=4",
                               "search.online_start_epoch=3"])

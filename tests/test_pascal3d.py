@@ -14,6 +14,7 @@ from pathlib import Path
 import fixtures_pascal3d as F
 import numpy as np
 import pytest
+from defaults import committed_params
 
 from pipeline.data.pascal3d import (
     CropWindow,
@@ -578,7 +579,7 @@ def test_missing_images_skip_leaves_them_out_and_reports(tmp_path, hulls3, capsy
 
 
 def _prepare_args(ds, out: Path, *extra: str) -> list[str]:
-    return ["prepare", "--params", str(ROOT / "params.yaml"), "--out", str(out),
+    return ["prepare", "--params", str(committed_params()), "--out", str(out),
             "--set", "data.source=pascal3d", "--set", "data.hulls=pascal3d",
             "--set", f"data.pascal3d.train_json={ds.train_json}",
             "--set", f"data.pascal3d.val_json={ds.val_json}",

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from defaults import committed_params
 
 from pipeline.data.prepared import SCHEMA, SCHEMA_VERSION, load_prepared
 from pipeline.data.split import choose_labeled
@@ -27,7 +28,7 @@ def prepare(out: Path, *extra: str) -> subprocess.CompletedProcess:
             "pph",
             "prepare",
             "--params",
-            str(ROOT / "params.yaml"),
+            str(committed_params()),
             *SMALL,
             *extra,
             "--out",
@@ -125,7 +126,7 @@ def test_show_writes_a_grid(prepared, tmp_path):
             "pph",
             "show",
             "--params",
-            str(ROOT / "params.yaml"),
+            str(committed_params()),
             *SMALL,
             "--data",
             str(prepared / "train.parquet"),
