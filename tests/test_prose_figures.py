@@ -65,3 +65,42 @@ def test_numerics_quotes_the_seed_spread_tolerance_reads():
                    r"([\d.]+) px", NUMERICS)
     assert found == tuple(f"{spread[m][k]:.2f}" for k in ("r0_std", "final_std")
                           for m in ("mpjpe", "l2_all"))
+
+
+def _dvc_view(tmp_path: Path, *command: str) -> list[str]:
+    """The lines ``dvc COMMAND`` prints for the committed dvc.yaml, params.yaml and metrics."""
+    import subprocess
+    import sys
+
+    from defaults import committed_params
+
+    def committed(path: str) -> str:
+        return subprocess.run(["git", "show", f"HEAD:{path}"], cwd=ROOT, capture_output=True,
+                              text=True, check=True).stdout
+
+    tracked = subprocess.run(["git", "ls-files", "reports"], cwd=ROOT, capture_output=True,
+                             text=True, check=True).stdout.split()
+    for path in ["dvc.yaml", *(p for p in tracked if p.endswith("/metrics.json"))]:
+        (tmp_path / path).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / path).write_text(committed(path))
+    (tmp_path / "params.yaml").write_text(committed_params().read_text())
+    dvc = [sys.executable, "-m", "dvc"]
+    subprocess.run([*dvc, "init", "--no-scm", "-q"], cwd=tmp_path, check=True)
+    res = subprocess.run([*dvc, *command], cwd=tmp_path, capture_output=True, text=True,
+                         check=True, env={**__import__("os").environ, "COLUMNS": "1000"})
+    return res.stdout.rstrip("\n").split("\n")
+
+
+def test_readme_gives_the_width_of_dvc_metrics_show(tmp_path):
+    lines = _dvc_view(tmp_path, "metrics", "show")
+    width = max(map(len, lines))
+    assert width <= 200  # fits a terminal of 200 columns (issue #44)
+    assert len(lines) == 1 + len([p for p in (tmp_path / "reports").iterdir() if p.is_dir()])
+    stated = int(_found(r"prints one row per model in (\d+) columns", README)[0])
+    assert stated == width
+
+
+def test_readme_gives_the_size_of_dvc_dag(tmp_path):
+    lines = _dvc_view(tmp_path, "dag")
+    rows, cols = map(int, _found(r"ASCII art, (\d+) lines and more than (\d+) columns", README))
+    assert rows == len(lines) and max(map(len, lines)) > cols
