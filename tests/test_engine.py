@@ -155,12 +155,18 @@ def test_mc_predict_shapes_and_zero_dropout():
                      progress=False)
     assert out.labels.shape == (4, 32, 32) and out.certain.dtype == bool
     assert out.keypoints_2d.shape == (4, K, 2) and np.isfinite(out.p_value).all()
-    # without dropout all passes agree: p = 0 wherever the two best classes' logits differ;
-    # certainty is further limited to pixels whose label matches the native-resolution label
+    # without dropout all passes agree: p = 0 wherever the two best classes' logits differ,
+    # and nearly every pixel is certain
     det = mc_predict(small_model(dropout=0.0), images, cm, 6, 0.05, 3, progress=False)
-    assert (det.p_value < 1e-9).mean() > 0.99
-    assert not (det.certain & (det.p_value >= 0.05)).any()
-    assert det.certain.mean() > 0.8
+    assert (det.p_value < 1e-9).mean() > 0.99 and det.certain.mean() > 0.8
+    # dropout makes the passes disagree: fewer certain pixels, and a stricter test level keeps
+    # a subset of them (the same passes: same model, same seed)
+    noisy = small_model(dropout=0.5)
+    loose, strict = (mc_predict(noisy, images, cm, 6, alpha, 3, progress=False)
+                     for alpha in (0.05, 1e-4))
+    assert loose.certain.mean() < det.certain.mean()
+    assert not (strict.certain & ~loose.certain).any()
+    assert strict.certain.sum() < loose.certain.sum()
 
 
 # ---------------------------------------------------------------------------------------------

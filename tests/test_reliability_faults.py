@@ -3,7 +3,8 @@
 * A stage killed (SIGKILL) after a seeded random delay within its runtime leaves its output
   path absent or holding a complete artifact (identical to the uninterrupted run's, stages
   being deterministic), and re-running it succeeds, byte-identical, with no leftovers; so
-  does one killed the moment its temporary output appears (mid-write).
+  does one killed mid-write, at either rename of an atomic directory swap (a hook in the
+  stage's process, not a race with a fast machine).
 * Training killed after a per-epoch resume checkpoint continues from it and ends with
   exactly the weights (and curve) of an uninterrupted run.
 * A full disk (``ENOSPC`` while writing inside ``atomic_path``/``atomic_dir``) leaves neither
@@ -116,31 +117,60 @@ def test_killed_stage_leaves_no_partial_artifact_and_recovers(tiny_pipeline, tmp
         read_artifact(out, {"infer": "mc", "search": "targets"}[stage])
 
 
-def kill_when_writing(argv: list[str], cwd: Path, env: dict, out: Path) -> bool:
-    """Run ``argv``; SIGKILL it as soon as the temporary sibling of ``out`` appears."""
-    proc = subprocess.Popen(argv, cwd=cwd, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 240
-    while proc.poll() is None and time.monotonic() < deadline:
-        if out.parent.is_dir() and any(out.parent.glob(f".{out.name}.tmp-*")):
-            proc.kill()
-            proc.wait()
-            return True
-        time.sleep(0.001)
-    proc.kill()
-    proc.wait()
-    return False
+# Runs a stage (``python -c KILL_AT_RENAME <name> <n> pph-args...``) whose atomic writes die
+# (SIGKILL) at the n-th rename that involves an output called <name>: a deterministic kill in
+# the middle of the write, whatever the machine's speed. Only pipeline.runtime.atomic's view
+# of ``os`` is replaced; every other rename in the process is the real one.
+KILL_AT_RENAME = """
+import os, runpy, signal, sys
+from pathlib import Path
+import pipeline.runtime.atomic as atomic
+
+name, n = sys.argv[1], int(sys.argv[2])
+calls = []
+
+class DyingOs:
+    def __getattr__(self, attr):
+        return getattr(os, attr)
+
+    def replace(self, src, dst):
+        if name in (Path(src).name, Path(dst).name):
+            calls.append((src, dst))
+            if len(calls) == n:
+                os.kill(os.getpid(), signal.SIGKILL)
+        return os.replace(src, dst)
+
+atomic.os = DyingOs()
+sys.argv = ["pph", *sys.argv[3:]]
+runpy.run_module("pph", run_name="__main__")
+"""
 
 
-def test_stage_killed_while_writing_keeps_the_previous_artifact(tiny_pipeline, tmp_path):
-    tiny, stage = tiny_pipeline, "prepare"  # its write (PNG encoding + 2 files) is the longest
+def killed_at_rename(argv: list[str], cwd: Path, env: dict, out: Path, n: int) -> int:
+    """Run the stage of ``argv`` (``python -m pph ...``) so that it is killed at the ``n``-th
+    rename involving ``out``; its return code."""
+    assert argv[1:3] == ["-m", "pph"], argv
+    wrapped = [argv[0], "-c", KILL_AT_RENAME, out.name, str(n), *argv[3:]]
+    return subprocess.run(wrapped, cwd=cwd, env=env, stdout=subprocess.DEVNULL,
+                          stderr=subprocess.DEVNULL, timeout=300).returncode
+
+
+@pytest.mark.parametrize(("rename", "kept"), [
+    (1, True),  # complete in its temporary, the previous artifact not yet moved aside
+    (2, False),  # the previous moved aside, the new one not yet in place
+])
+def test_stage_killed_while_writing_keeps_the_previous_artifact(tiny_pipeline, tmp_path,
+                                                                 rename, kept):
+    tiny, stage = tiny_pipeline, "prepare"  # writes a directory over its previous one
     copy_inputs(tiny.root, tmp_path, *INPUTS[stage], tiny.out[stage])
     out = tmp_path / tiny.out[stage]
     reference = tree(out)
-    if not kill_when_writing(tiny.argv(stage), tmp_path, tiny.env, out):
-        pytest.skip("the stage finished before its write could be caught")
-    assert leftovers(out)  # killed with its temporary directory in place
-    assert not out.exists() or tree(out) == reference
+    assert killed_at_rename(tiny.argv(stage), tmp_path, tiny.env, out, rename) == -9
+    assert leftovers(out)  # killed with its temporary (and the moved-aside previous) in place
+    if kept:
+        assert tree(out) == reference
+    else:
+        assert not out.exists()  # DVC sees a missing output and re-runs the stage
     res = tiny.run(stage, cwd=tmp_path)
     assert res.returncode == 0, res.stderr[-2000:]
     assert tree(out) == reference and leftovers(out) == []
