@@ -22,6 +22,7 @@ BENCHES = (
     "bench_numerics",
     "bench_train",
     "bench_recursion",
+    "bench_predict",
 )
 
 

@@ -12,11 +12,21 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from pipeline.data.pascal3d import CropWindow, crop_image
 from pipeline.data.prepared import load_prepared
 from pipeline.errors import DataError, UserError
 from pipeline.eval.run import evaluate_model
 from pipeline.ops.coords import points3d_to_pixels, to_pixels
-from pipeline.predict import PredictionResult, load_model, read_image, window_for
+from pipeline.predict import (
+    MAX_PIXELS,
+    PredictionResult,
+    area_crop,
+    image_header,
+    load_model,
+    read_image,
+    reduction_factor,
+    window_for,
+)
 from pipeline.train.engine import predict as engine_predict
 from pipeline.train.trainset import class_masks
 
@@ -394,3 +404,258 @@ def test_the_readme_example_on_images_pph_show_exports(tiny, tmp_path):
     assert res.returncode == 0, res.stderr
     written = sorted(p.name for p in (tmp_path / "predictions").iterdir())
     assert any(n.endswith(".png") for n in written) and any(n.endswith(".parquet") for n in written)
+
+
+# --- Large images: the pixel limit, reduced decoding, the display-size figure (#44) ----------
+
+
+def _reference_factor(side: int, size: int) -> int:
+    """The plain search :func:`reduction_factor` stands for."""
+    best = 1
+    for f in (1, 2, 4, 8):
+        if side / f >= size:
+            best = f
+    return best
+
+
+def test_reduction_factor_is_the_largest_that_keeps_the_model_input():
+    for size in (1, 16, 32, 64, 128, 224):
+        for side in [*range(1, 20 * size), 10**6, 10**9]:
+            assert reduction_factor(side, size) == _reference_factor(side, size), (side, size)
+
+
+def test_area_crop_on_the_source_is_opencvs_crop():
+    """The fractional-window crop of reduced images, on the source itself: OpenCV's
+    INTER_AREA crop of prepare, up to float rounding (one level)."""
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        h, w = (int(v) for v in rng.integers(10, 200, 2))
+        img = rng.integers(0, 256, (h, w, 3), np.uint8)
+        size = int(rng.integers(4, 40))
+        side = int(rng.integers(size, 3 * max(h, w)))
+        win = CropWindow(int(rng.integers(-side, w)), int(rng.integers(-side, h)), side, size)
+        diff = np.abs(area_crop(img, win).astype(int) - crop_image(img, win))
+        assert diff.max() <= 1 and diff.mean() < 0.01
+
+
+def _photo(rgb: np.ndarray, h: int, w: int, seed: int = 0) -> np.ndarray:
+    """A test image blown up to ``h x w`` (cubic) with sensor-like noise: what a large photo of
+    the object looks like to the network once shrunk back."""
+    side = min(h, w)
+    big = cv2.resize(rgb, (side, side), interpolation=cv2.INTER_CUBIC)
+    out = np.full((h, w, 3), 100, np.uint8)
+    y0, x0 = (h - side) // 2, (w - side) // 2
+    out[y0 : y0 + side, x0 : x0 + side] = big
+    noise = np.random.default_rng(seed).normal(0, 8, out.shape)
+    return np.clip(out + noise, 0, 255).astype(np.uint8)
+
+
+# Measured on the tiny model (32 px input), 8 test images blown up to 1203 x 901 as below and
+# decoded at 1/8: keypoints within 0.071 network px of the full decode's (JPEG), 0.107 (PNG);
+# maps agreeing on >= 99.6% of the 1/8 grid. (The trained 64 px model of models/r3: within
+# 0.38 network px at the worst crop / input ratio, as much as +-1 grey level of noise moves it.)
+NETWORK_PX_TOLERANCE = 0.25
+
+
+@pytest.mark.parametrize("suffix", [".jpg", ".png"])
+def test_a_reduced_decode_predicts_what_the_full_one_does(tiny, tmp_path, suffix):
+    """A 1203 x 901 file (odd sizes: the last decoded pixel is partial) read at the reduction
+    its crop allows (1/8 here: 1203 / 8 >= 4 * 32) and at full size: the same network input up to
+    resampling, keypoints in source pixels within NETWORK_PX_TOLERANCE network pixels, the
+    maps on the 1/8 grid agreeing with the full-size ones."""
+    _, model, data, _ = tiny
+    cat = data.categories[0]
+    path = _write(tmp_path / f"big{suffix}", _photo(data.images[0], 901, 1203))
+    full = model.read(path, reduce=False)
+    reduced = model.read(path)
+    assert full.factor == 1 and full.pixels.shape == (901, 1203, 3)
+    assert reduced.factor == 8 and reduced.source_shape == (901, 1203)
+    assert reduced.grid == ("block" if suffix == ".jpg" else "uniform")
+    crops_full, win_full = model.prepare([full])
+    crops_red, win_red = model.prepare([reduced])
+    assert win_full == win_red  # the same source window, not one rounded to the 1/8 grid
+    assert np.abs(crops_full.astype(int) - crops_red).mean() < 1.0
+    res_full = model.predict([full], cat)
+    res_red = model.predict([reduced], cat)
+    scale = win_full[0].scale  # source pixels per network pixel
+    err = np.abs(res_red.keypoints_2d[0] - res_full.keypoints_2d[0]).max() / scale
+    assert err < NETWORK_PX_TOLERANCE, err
+    np.testing.assert_allclose(
+        res_red.keypoints_2d[0], win_red[0].to_source(res_red.keypoints_2d_network[0])
+    )
+    assert res_full.map_scale == [1] and res_red.map_scale == [8]
+    assert res_full.segmentation[0].shape == (901, 1203)
+    assert res_red.segmentation[0].shape == (113, 151)  # ceil(901 / 8), ceil(1203 / 8)
+    assert res_red.image_shapes == res_full.image_shapes == [(901, 1203)]
+    # map pixel (r, c) stands for source pixel (8r + 3.5, 8c + 3.5): compare with pixel 8r + 4
+    sub = res_full.segmentation[0][4::8, 4::8]
+    agree = (sub == res_red.segmentation[0][: sub.shape[0], : sub.shape[1]]).mean()
+    assert agree > 0.95, agree
+
+
+def test_mc_maps_follow_the_map_grid_and_p_values_are_computed_when_asked(tiny, tmp_path):
+    _, model, data, _ = tiny
+    path = _write(tmp_path / "big.jpg", _photo(data.images[1], 500, 700))
+    res = model.predict([model.read(path)], data.categories[1], mc=2)
+    f = res.map_scale[0]
+    assert f == 4 and res.certain[0].shape == res.segmentation[0].shape == (125, 175)
+    assert res.certain[0].dtype == bool
+    assert res.p_value_network[0].shape == (32, 32)
+    p = res.p_value[0]  # SourceMaps: on the map grid, float32, computed now
+    assert p.shape == (125, 175) and p.dtype == np.float32 and 0 <= p.min() <= p.max() <= 1
+    assert len(res.p_value) == 1 and len(list(res.p_value)) == 1
+
+
+def test_exif_orientation_is_placed_on_the_reduced_grid(tiny, tmp_path):
+    """A JPEG stored 640 x 300 with EXIF orientation 6 decodes as 300 x 640 (OpenCV turns it):
+    the reduced read knows the turned size, as the full one does."""
+    from PIL import Image
+
+    _, model, data, _ = tiny
+    stored = _photo(data.images[0], 300, 640)
+    exif = Image.Exif()
+    exif[0x0112] = 6
+    path = tmp_path / "turned.jpg"
+    Image.fromarray(stored).save(path, exif=exif.tobytes())
+    header = image_header(path)
+    assert (header.width, header.height, header.orientation) == (640, 300, 6)
+    assert header.shape == (640, 300)
+    reduced = model.read(path)
+    assert reduced.source_shape == read_image(path).shape[:2] == (640, 300)
+    assert reduced.factor == 4 and reduced.pixels.shape == (160, 75, 3)
+
+
+def test_grey_files_decode_through_one_channel_as_they_did_through_three(tmp_path):
+    rng = np.random.default_rng(3)
+    grey = cv2.GaussianBlur(rng.integers(0, 256, (90, 130), np.uint8), (5, 5), 0)
+    for name, arr in (("g8.png", grey), ("g16.png", grey.astype(np.uint16) * 257 + 3),
+                      ("g.jpg", grey)):
+        path = _write(tmp_path / name, arr)
+        assert image_header(path).grey
+        raw = np.fromfile(path, np.uint8)
+        expect = cv2.imdecode(raw, cv2.IMREAD_COLOR)[..., ::-1]
+        np.testing.assert_array_equal(read_image(path), expect)
+
+
+def _png_header_only(path: Path, width: int, height: int) -> Path:
+    """A PNG whose IHDR says ``width x height`` (grey) and whose pixel data is not there."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        crc = zlib.crc32(kind + body) & 0xFFFFFFFF
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", crc)
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
+    idat = zlib.compress(b"\0" * 64)  # far too short: a decoder would fail, after allocating
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat)
+                     + chunk(b"IEND", b""))
+    return path
+
+
+def test_the_pixel_limit_is_checked_from_the_header_before_decoding(tiny, tmp_path):
+    """A file whose header says 100000 x 100000 is refused by its size, in one line, without a
+    decode being tried (which would say it is not a readable image)."""
+    _, model, _, _ = tiny
+    path = _png_header_only(tmp_path / "huge.png", 100_000, 100_000)
+    assert image_header(path).pixels == 10**10
+    expect = (f"{path}: 100000 x 100000 pixels (10000.0 MP) is over the pixel limit; expected "
+              f"at most {MAX_PIXELS} pixels (500 MP), set by max_pixels")
+    with pytest.raises(DataError) as err:
+        model.read(path)
+    assert str(err.value) == expect
+    with pytest.raises(DataError) as err:
+        read_image(path)
+    assert str(err.value) == expect
+    with pytest.raises(DataError, match="not a readable image"):  # no limit: it is decoded
+        read_image(path, max_pixels=None)
+
+
+def _over_limit_case(tiny, tmp_path):
+    pipe, _, data, _ = tiny
+    big = _write(tmp_path / "a_big.png", data.images[0])  # 32 x 32 = 1024 pixels
+    small = _write(tmp_path / "b_small.png", cv2.resize(data.images[1], (20, 20)))  # 400
+    out = tmp_path / "out"
+    args = (str(big), str(small), "--category", data.categories[0], "--out", str(out),
+            "--max-pixels", "500", "--no-figures")
+    line = (f"{big}: 32 x 32 pixels (0.0 MP) is over the pixel limit; expected at most 500 "
+            "pixels (0.0005 MP), set by --max-pixels")
+    return pipe, args, line, out
+
+
+def test_cli_refuses_an_image_over_max_pixels_in_one_line(tiny, tmp_path):
+    from pph.tools.predict import DEFAULT_MAX_PIXELS
+
+    assert DEFAULT_MAX_PIXELS == MAX_PIXELS
+    pipe, args, line, out = _over_limit_case(tiny, tmp_path)
+    stop = _cli(pipe, tmp_path, *args)
+    assert stop.returncode == 2, stop.stderr
+    assert stop.stderr.strip().splitlines() == [f"error: {line}"]
+    assert not (out / "predictions.parquet").exists()
+    bad = _cli(pipe, tmp_path, *args[:-3], "--max-pixels", "-1")
+    assert bad.returncode == 2
+    assert bad.stderr.strip().splitlines() == [
+        "error: --max-pixels: expected a pixel count >= 0 (0: no limit), got -1"
+    ]
+
+
+def test_cli_skips_an_image_over_max_pixels_and_goes_on(tiny, tmp_path):
+    pipe, args, line, out = _over_limit_case(tiny, tmp_path)
+    skip = _cli(pipe, tmp_path, *args, "--on-error", "skip")
+    assert skip.returncode == 0, skip.stderr
+    assert [ln for ln in skip.stderr.splitlines() if ln.strip()] == [f"skipped: {line}"]
+    table = pq.read_table(out / "predictions.parquet").to_pydict()
+    assert [Path(s).name for s in table["source"]] == ["b_small.png"]
+    assert "(1 image, 1 skipped)" in skip.stdout
+
+
+def _legend_texts(fig) -> list[str]:
+    legends = [*fig.legends, *(ax.get_legend() for ax in fig.axes)]
+    return [t.get_text() for leg in legends if leg is not None for t in leg.get_texts()]
+
+
+def test_the_figure_is_drawn_at_display_size_with_a_legend(tiny, tmp_path):
+    import matplotlib.pyplot as plt
+
+    from pipeline.report.prediction import FIGURE_SIZE, draw_figure, figure
+
+    _, model, data, _ = tiny
+    cat = data.categories[0]
+    path = _write(tmp_path / "big.jpg", _photo(data.images[0], 1500, 2000))
+    image = model.read(path)
+    res = model.predict([image], cat, mc=2)
+    fig = draw_figure(model, res, 0, image, str(path))
+    texts = " | ".join(_legend_texts(fig))
+    plt.close(fig)
+    for needed in ("visible keypoint", "hidden keypoint", "hull plane edges", "uncertain",
+                   "background", "3D keypoint", *model.hulls[cat].plane_names):
+        assert needed in texts, (needed, texts)
+    assert "(o hidden)" not in texts
+    pic = figure(model, res, 0, image, str(path))
+    assert pic.shape == (FIGURE_SIZE[1], FIGURE_SIZE[0], 3) and max(pic.shape) <= 1600
+    small = figure(model, model.predict([data.images[0]], cat), 0, data.images[0])
+    assert small.shape == pic.shape  # whatever the source's size
+
+
+def test_cli_on_a_large_photo_writes_maps_on_the_reduced_grid(tiny, tmp_path):
+    pipe, model, data, _ = tiny
+    cat = data.categories[0]
+    path = _write(tmp_path / "photo.jpg", _photo(data.images[0], 1500, 2000))
+    out = tmp_path / "out"
+    res = _cli(pipe, tmp_path, str(path), "--category", cat, "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    table = pq.read_table(out / "predictions.parquet")
+    meta = table.schema.metadata
+    assert meta[b"pph.schema"] == b"image-predictions" and meta[b"pph.schema_version"] == b"2"
+    row = table.to_pydict()
+    assert row["map_scale"] == [8] and (row["width"], row["height"]) == ([2000], [1500])
+    seg = cv2.imdecode(np.frombuffer(row["segmentation_png"][0], np.uint8), cv2.IMREAD_UNCHANGED)
+    assert seg.shape == (188, 250)  # ceil(1500 / 8), ceil(2000 / 8)
+    rec = json.loads((out / "photo.json").read_text())
+    assert rec["map_scale"] == 8 and rec["width"] == 2000
+    pic = cv2.imread(str(out / "photo.png"))
+    assert pic.shape[:2] == (560, 1600)
+    expect = model.predict([model.read(path)], cat).keypoints_2d[0]
+    kz = model.hulls[cat].num_keypoints
+    kp = np.asarray(row["keypoints_2d"][0]).reshape(kz, 2)
+    np.testing.assert_allclose(kp, expect, atol=1e-3)

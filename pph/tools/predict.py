@@ -1,10 +1,12 @@
 """``pph predict IMAGE_OR_DIR... --model M --category C --out DIR``: a thin wrapper over
 :func:`pipeline.predict.load_model` and :meth:`PPHPredictor.predict`.
 
-Writes ``DIR/predictions.parquet`` (one row per image, schema ``image-predictions`` v1),
-``DIR/<stem>.json`` and ``DIR/<stem>.png`` per image. A missing or unreadable input, or one
-that ``--bbox`` misses (or asks a crop far larger than), stops the run with one line naming the
-file and exit code 2 (``--on-error stop``, the default) or is reported in one line and skipped
+Writes ``DIR/predictions.parquet`` (one row per image, schema ``image-predictions`` v2),
+``DIR/<stem>.json`` and ``DIR/<stem>.png`` per image. Each file is decoded at the reduction its
+crop allows (:meth:`PPHPredictor.read`), after its header's size is checked against
+``--max-pixels``. A missing or unreadable input, one over the pixel limit, or one that
+``--bbox`` misses (or asks a crop far larger than), stops the run with one line naming the file
+and exit code 2 (``--on-error stop``, the default) or is reported in one line and skipped
 (``--on-error skip``).
 """
 
@@ -23,9 +25,11 @@ from pipeline.errors import DataError, UserError
 from pph.options import user_errors
 
 if TYPE_CHECKING:
-    import numpy as np
+    from pipeline.predict import DecodedImage, PPHPredictor
 
-    from pipeline.predict import PPHPredictor
+#: ``--max-pixels``' default: :data:`pipeline.predict.MAX_PIXELS` (not imported here, so that
+#: ``pph --help`` does not load torch); tests/test_predict.py checks that they agree.
+DEFAULT_MAX_PIXELS = 500_000_000
 
 
 class OnError(StrEnum):
@@ -73,20 +77,18 @@ def unique_stems(paths: list[Path]) -> list[str]:
 
 
 def read_in_box(
-    path: Path, predictor: PPHPredictor, box: tuple[float, ...] | None, enlarge: float | None
-) -> np.ndarray:
-    """The image at ``path``, checked against ``--bbox``: a box it cannot use (outside this
-    image, or a crop far larger than it) is that file's error, so ``--on-error skip`` skips
-    the image as it does an unreadable one."""
-    from pipeline.predict import read_image
-
-    image = read_image(path)
-    if box is not None:
-        try:
-            predictor.window(image.shape, box, enlarge)
-        except UserError as exc:
-            raise DataError(f"{path}: {exc}") from None
-    return image
+    path: Path,
+    predictor: PPHPredictor,
+    box: tuple[float, ...] | None,
+    enlarge: float | None,
+    max_pixels: int | None = DEFAULT_MAX_PIXELS,
+    reduce: bool = True,
+) -> DecodedImage:
+    """The image at ``path``, decoded at the reduction its crop allows, checked against
+    ``--max-pixels`` (from the header, before decoding) and ``--bbox``: a file over the
+    limit, or a box it cannot use (outside this image, or a crop far larger than it), is that
+    file's error, so ``--on-error skip`` skips the image as it does an unreadable one."""
+    return predictor.read(path, box, enlarge, max_pixels, reduce, option="--max-pixels")
 
 
 @user_errors
@@ -105,24 +107,38 @@ def command(
     alpha: Annotated[float, typer.Option(help="Welch test significance level")] = 0.05,
     batch_size: Annotated[int, typer.Option(help="images per batch")] = 16,
     device: Annotated[str, typer.Option(help="cpu, cuda or auto")] = "cpu",
-    on_error: Annotated[OnError, typer.Option(help="bad file or box: stop or skip")] = OnError.stop,
+    on_error: Annotated[
+        OnError, typer.Option(help="bad file, box or size: stop or skip")
+    ] = OnError.stop,
+    max_pixels: Annotated[
+        int,
+        typer.Option(
+            help="refuse (or skip) an image of more pixels than this, from its header; 0: no limit"
+        ),
+    ] = DEFAULT_MAX_PIXELS,
+    reduce: Annotated[
+        bool,
+        typer.Option(
+            help="decode each file at the reduction (1/2, 1/4, 1/8) its crop allows; "
+            "--no-reduce: full size"
+        ),
+    ] = True,
     figures: Annotated[bool, typer.Option(help="write a PNG per image")] = True,
     progress: Annotated[bool, typer.Option(help="progress bar")] = True,
 ) -> None:
     """Predict 2D/3D keypoints, visibility and planar segmentation of images."""
-    from pipeline.predict import (
-        check_options,
-        figure,
-        load_model,
-        record,
-        write_table_of,
-    )
+    from pipeline.predict import check_options, load_model, record, write_table_of
     from pipeline.report.figures import save_png
+    from pipeline.report.prediction import figure
     from pipeline.runtime.atomic import write_text
 
     box = parse_bbox(bbox)
     if batch_size < 1:
         raise UserError(f"--batch-size: expected >= 1, got {batch_size}")
+    if max_pixels < 0:
+        raise UserError(
+            f"--max-pixels: expected a pixel count >= 0 (0: no limit), got {max_pixels}"
+        )
     check_options(mc=mc, alpha=alpha, enlarge=enlarge, prefix="--")
     if device not in ("auto", "cpu", "cuda"):
         raise UserError(f"--device: expected cpu, cuda or auto, got {device!r}")
@@ -147,7 +163,9 @@ def command(
                 paths[start : start + batch_size], names[start : start + batch_size], strict=True
             ):
                 try:
-                    batch.append(read_in_box(path, predictor, box, enlarge))
+                    batch.append(
+                        read_in_box(path, predictor, box, enlarge, max_pixels or None, reduce)
+                    )
                 except DataError as exc:
                     if on_error is OnError.stop:
                         raise
@@ -183,7 +201,10 @@ def command(
         "image_size": predictor.image_size,
         "bbox": list(box) if box else None,
         "mc": mc,
+        "max_pixels": max_pixels or None,
+        "reduce": reduce,
     }
     n = write_table_of(out / "predictions.parquet", chunks, extra)
-    typer.echo(f"wrote {out / 'predictions.parquet'} ({n} image{'' if n == 1 else 's'}, "
-               f"{skipped} skipped)")
+    typer.echo(
+        f"wrote {out / 'predictions.parquet'} ({n} image{'' if n == 1 else 's'}, {skipped} skipped)"
+    )
