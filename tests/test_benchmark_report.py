@@ -37,6 +37,7 @@ from pipeline.report.study import (
     gap_closed,
     plot_test_curves,
     plot_unlabeled_curves,
+    render_detail,
     render_markdown,
     summarise,
 )
@@ -188,10 +189,11 @@ def test_a_lever_repeated_at_other_seeds_is_paired_with_the_full_method():
     assert gap["measured"] == pytest.approx((16.2 - 13.3) / (16.2 - 12.0))
     rel = s["levers"]["lev"]["goals"][5]
     assert rel["measured"] == pytest.approx((16.5 - 13.3) / 16.5)
-    md = render_markdown(s, {"title": "T"})
-    assert "## Across seeds: lev (a lever)" in md
-    assert "| MPJPE | paired difference | 0.50 | 0.30 | 0.40 | 0.14 |" in md
-    assert md.count("| goal | measured | met |") == 2
+    md, detail = render_markdown(s, {"title": "T"}), render_detail(s, {"title": "T"})
+    assert "## Across seeds: lev (a lever)" in detail and "Across seeds" not in md
+    assert "| MPJPE | paired difference | 0.50 | 0.30 | 0.40 | 0.14 |" in detail
+    assert md.count("| goal | measured | met |") == 1 and detail.count("| goal |") == 1
+    assert "[benchmark_runs.md](benchmark_runs.md)" in md
 
 
 def test_training_variants_sit_beside_the_default_of_their_fraction():

@@ -291,9 +291,14 @@ def _f(v: float | None, pct: bool = False, digits: int = 2) -> str:
     return f"{v:.1%}" if pct else f"{v:.{digits}f}"
 
 
+DETAIL = "benchmark_runs.md"  # beside benchmark.md: every run's tables
+NOTES = "benchmark_notes.md"  # beside benchmark.md: the narrative, measured by hand
+
+
 def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
-    """``reports/benchmark.md`` from :func:`summarise`'s summary; ``meta`` carries the
-    command lines, timings and the methods' departures (free text sections)."""
+    """``reports/benchmark.md`` from :func:`summarise`'s summary: the tables and figures a
+    reader needs first; ``meta`` carries the title, intro and generated sections. Every run's
+    tables are :func:`render_detail`'s, the narrative is :data:`NOTES`."""
     s = summary
     lines = [f"# {meta.get('title', 'Semi-supervised benchmark')}", ""]
     lines += [meta.get("intro", ""), ""]
@@ -310,9 +315,8 @@ def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
         lines.append(f"| {r['labeled_fraction']:.0%} | {_f(r['l2_all_r0'])} | "
                      f"{_f(r['l2_all_final'])} | {_f(r['l2_vis_r0'])} | {_f(r['l2_vis_final'])} | "
                      f"{_f(r['miou_r0'], digits=3)} | {_f(r['miou_final'], digits=3)} |")
-    lines += ["", "Per recursion (test):", ""]
-    lines += _recursion_table(s, "test", TEST_METRICS)
-    lines += ["", f"## Ablations at {s['ablation_fraction']:.0%} labels (final recursion, test)",
+    lines += ["", f"Per recursion and run: [{DETAIL}]({DETAIL}).", ""]
+    lines += [f"## Ablations at {s['ablation_fraction']:.0%} labels (final recursion, test)",
               "", "| variant | " + " | ".join(LABELS[m] for m in TEST_METRICS) + " |",
               "|---|" + "---|" * len(TEST_METRICS)]
     for a in s["ablations"]:
@@ -340,15 +344,20 @@ def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     lines += _seed_lines(s["seeds"])
     lines += ["", "## Goals", ""]
     lines += _goal_rows(s["goals"])
-    for name, lever in s.get("levers", {}).items():
-        lines += _lever_lines(name, lever)
-    lines += ["", "## Pseudo-labels on the unlabeled training samples", ""]
-    lines += _pseudo_tables(s)
+    if s.get("levers"):
+        lines += ["", "Each lever across seeds: [" + DETAIL + "](" + DETAIL + ")."]
     lines += ["", "## Figures", "",
               "![test metrics against recursion](benchmark/recursions.png)", "",
               "![unlabeled training samples against recursion](benchmark/unlabeled.png)", ""]
     for title, body in meta.get("sections", []):
         lines += [f"## {title}", "", body.strip(), ""]
+    lines += ["## More", "",
+              f"- [{DETAIL}]({DETAIL}) (generated with this file): every run per recursion, the "
+              "levers across seeds, the pseudo-labels on the unlabeled samples, time per run "
+              "and the search's plane choices.",
+              f"- [{NOTES}]({NOTES}) (written by hand, each figure with the command that "
+              "measured it): where we depart from the paper and why, what limits the gain, "
+              "the levers tried, the throughput levers.", ""]
     if s["missing"]:
         stale = s.get("stale", {})
         absent = [m for m in s["missing"] if m not in stale]
@@ -360,6 +369,24 @@ def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
                       "the experiment's overrides), so left out until rerun:", ""]
             lines += [f"- {name}: {'; '.join(found)}" for name, found in stale.items()]
             lines.append("")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def render_detail(summary: dict[str, Any], meta: dict[str, Any]) -> str:
+    """``reports/benchmark_runs.md``: every run's test metrics per recursion, each lever across
+    seeds, the pseudo-label tables and ``meta``'s ``detail_sections``."""
+    s = summary
+    lines = [f"# {meta.get('title', 'Semi-supervised benchmark')}: every run", "",
+             "Generated with `benchmark.md` by `pph benchmark report`, from the same records.", "",
+             "## Per recursion (test)", ""]
+    lines += _recursion_table(s, "test", TEST_METRICS)
+    for name, lever in s.get("levers", {}).items():
+        lines += _lever_lines(name, lever)
+    lines += ["", "## Pseudo-labels on the unlabeled training samples", ""]
+    lines += _pseudo_tables(s)
+    lines.append("")
+    for title, body in meta.get("detail_sections", []):
+        lines += [f"## {title}", "", body.strip(), ""]
     return "\n".join(lines).rstrip() + "\n"
 
 

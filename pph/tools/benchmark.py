@@ -35,11 +35,13 @@ from pipeline.errors import UserError
 from pipeline.report.curves import curves_markdown, plot_learning_curves
 from pipeline.report.seeds import LEVER_SEED, SELF_TRAINING_SEED
 from pipeline.report.study import (
+    DETAIL,
     RunSpec,
     diagnostics_markdown,
     plane_choice_stats,
     plot_test_curves,
     plot_unlabeled_curves,
+    render_detail,
     render_markdown,
     summarise,
 )
@@ -279,7 +281,7 @@ def _budgets(text: str, option: str = "--steps") -> list[int]:
 def curve_record(name: str, fraction: float, val_fraction: float, seed: int,
                  settings: dict, points: list[dict], complete: bool) -> dict:
     """The JSON of one learning curve, with the budgets chosen on its validation split."""
-    from pipeline.eval.curve import best_budget, converged_budget, doubling_changes
+    from pipeline.train.curve import best_budget, converged_budget, doubling_changes
 
     record = {"name": name, "labeled_fraction": fraction, "val_fraction": val_fraction,
               "seed": seed, "settings": settings, "complete": complete, "points": points}
@@ -319,7 +321,7 @@ def curve_command(
     validation split carved from the labeled training samples, and on the test split (writes
     the curve after every point; --profile: the benchmark's settings by default)."""
     from pipeline.data.prepared import load_prepared
-    from pipeline.eval.curve import curve_split, labeled_epoch_steps, learning_curve
+    from pipeline.train.curve import curve_split, labeled_epoch_steps, learning_curve
     from pph.build import build_model_args, build_train_args, set_threads
     from pph.data import build_hulls
 
@@ -531,23 +533,6 @@ def search_diagnostics(
     return out
 
 
-def _departures() -> list[tuple[str, str]]:
-    path = Path("reports/benchmark_notes.md")
-    if not path.is_file():
-        return []
-    sections, title, body = [], None, []
-    for line in path.read_text().splitlines():
-        if line.startswith("## "):
-            if title:
-                sections.append((title, "\n".join(body)))
-            title, body = line[3:].strip(), []
-        elif title:
-            body.append(line)
-    if title:
-        sections.append((title, "\n".join(body)))
-    return sections
-
-
 def _read_json(path: Path) -> dict | None:
     """The JSON object in ``path``, or None when the file does not exist."""
     return json.loads(path.read_text()) if path.is_file() else None
@@ -620,15 +605,15 @@ def report_command(
             "category then averaged, in pixels of the 64 px images. Runs found: "
             f"{', '.join(records)}."),
         "sections": [("Learning curves", curves_markdown(curves)),
-                     ("Throughput", throughput_section(local_timings)),
-                     ("Time", (f"Measured wall time of `pph benchmark run` per experiment "
-                               f"(2 CPU cores), {total / 60:.0f} min in all:\n" + timing_lines)
-                      if timing_lines else "No timings recorded."),
-                     (f"Search choices ({REFERENCE})",
-                      "Which plane eq. 6 picks per keypoint, and whether an exploratory "
-                      "candidate still won that plane in the last round:\n\n"
-                      + diagnostics_markdown(diag)),
-                     *_departures()],
+                     ("Throughput", throughput_section(local_timings))],
+        "detail_sections": [
+            ("Time", (f"Measured wall time of `pph benchmark run` per experiment "
+                      f"(2 CPU cores), {total / 60:.0f} min in all:\n" + timing_lines)
+             if timing_lines else "No timings recorded."),
+            (f"Search choices ({REFERENCE})",
+             "Which plane eq. 6 picks per keypoint, and whether an exploratory "
+             "candidate still won that plane in the last round:\n\n"
+             + diagnostics_markdown(diag))],
     }
     figures.mkdir(parents=True, exist_ok=True)
     write_bytes(figures / "recursions.png", plot_test_curves(summary, specs))
@@ -637,5 +622,6 @@ def report_command(
         write_bytes(figures / "curves.png", plot_learning_curves(curves))
     write_text(json_out, json.dumps(summary, indent=2, sort_keys=True) + "\n")
     write_text(out, render_markdown(summary, meta))
+    write_text(out.with_name(DETAIL), render_detail(summary, meta))
     typer.echo(f"wrote {out}, {json_out}, {figures}/recursions.png, {figures}/unlabeled.png "
                f"({len(records)} of {len(specs)} experiments; records in {RUNS})")
