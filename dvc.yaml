@@ -55,16 +55,15 @@ stages:
 
   baseline:
     cmd: >-
-      python -m pph evaluate -r baseline --baseline --no-progress
+      python -m pph baseline --no-progress
       --train-data data/prepared/train.parquet --test-data data/prepared/test.parquet
       --metrics-out reports/baseline/metrics.json --detail-out reports/baseline/per_category.json
       --predictions-out data/baseline/predictions.parquet
     deps:
       - stages/__init__.py
-      - stages/evaluate.py
+      - stages/baseline.py
       - pph/__init__.py
       - pph/__main__.py
-      - pph/build.py
       - pph/cli.py
       - pph/config.py
       - pph/data.py
@@ -74,14 +73,9 @@ stages:
       - pipeline/errors.py
       - pipeline/eval
       - pipeline/hulls
-      - pipeline/nets
       - pipeline/ops
-      - pipeline/pseudo/__init__.py
-      - pipeline/pseudo/mc.py
-      - pipeline/pseudo/welch.py
       - pipeline/runtime
       - pipeline/synth
-      - pipeline/train
       - data/prepared
     params:
       - data
@@ -115,10 +109,8 @@ stages:
       - pipeline/ops
       - pipeline/pseudo/__init__.py
       - pipeline/pseudo/io.py
-      - pipeline/pseudo/mc.py
       - pipeline/pseudo/search.py
       - pipeline/pseudo/visibility.py
-      - pipeline/pseudo/welch.py
       - pipeline/runtime
       - pipeline/synth
       - pipeline/train
@@ -158,9 +150,6 @@ stages:
       - pipeline/hulls
       - pipeline/nets
       - pipeline/ops
-      - pipeline/pseudo/__init__.py
-      - pipeline/pseudo/mc.py
-      - pipeline/pseudo/welch.py
       - pipeline/runtime
       - pipeline/synth
       - pipeline/train
@@ -324,10 +313,8 @@ stages:
         - pipeline/ops
         - pipeline/pseudo/__init__.py
         - pipeline/pseudo/io.py
-        - pipeline/pseudo/mc.py
         - pipeline/pseudo/search.py
         - pipeline/pseudo/visibility.py
-        - pipeline/pseudo/welch.py
         - pipeline/runtime
         - pipeline/synth
         - pipeline/train
@@ -378,9 +365,6 @@ stages:
         - pipeline/hulls
         - pipeline/nets
         - pipeline/ops
-        - pipeline/pseudo/__init__.py
-        - pipeline/pseudo/mc.py
-        - pipeline/pseudo/welch.py
         - pipeline/runtime
         - pipeline/synth
         - pipeline/train

@@ -28,7 +28,7 @@ import torch
 from benchmarks.settings import bench_main, committed_params
 from pipeline.hulls import load_hulls
 from pipeline.nets import build_model
-from pipeline.train.engine import mc_predict
+from pipeline.pseudo.inference import mc_predict
 from pph.build import build_model_args
 from pph.config import load_config
 

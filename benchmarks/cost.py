@@ -252,10 +252,12 @@ def probe_networks(cfg: Any, prepared_dir: Path, threads: int) -> dict[str, Netw
     import numpy as np
     import torch
 
-    from pipeline.data.prepared import load_prepared
+    from pipeline.data.prepared import class_masks, load_prepared
     from pipeline.nets import build_model
-    from pipeline.train.engine import make_optimizer, mc_predict, predict, train
-    from pipeline.train.trainset import class_masks, recursion_trainset
+    from pipeline.nets.inference import predict
+    from pipeline.pseudo.inference import mc_predict
+    from pipeline.train.engine import make_optimizer, train
+    from pipeline.train.trainset import recursion_trainset
     from pph.build import build_model_args, build_train_args
     from pph.data import build_hulls
 

@@ -118,11 +118,11 @@ def parity(cfg: Any, work: Path, device: str, batch: int = 4) -> dict[str, Any]:
     torch defaults, then off) and the MC certainty and labels of :func:`mc_predict`."""
     import torch
 
-    from pipeline.data.prepared import load_prepared
+    from pipeline.data.prepared import class_masks, load_prepared
     from pipeline.nets import build_model
-    from pipeline.train.checkpoint import load_checkpoint
-    from pipeline.train.engine import image_tensor, mc_predict
-    from pipeline.train.trainset import class_masks
+    from pipeline.nets.checkpoint import load_checkpoint
+    from pipeline.nets.inference import image_tensor
+    from pipeline.pseudo.inference import mc_predict
     from pph.build import build_model_args
     from pph.data import build_hulls
 

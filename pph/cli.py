@@ -21,6 +21,7 @@ COMMANDS = {
     "prepare": "stages.prepare",
     "train": "stages.train",
     "evaluate": "stages.evaluate",
+    "baseline": "stages.baseline",
     "infer": "stages.infer",
     "filter": "stages.filter",
     "search": "stages.search",

@@ -35,6 +35,11 @@ DataOpt = Annotated[Path, typer.Option(help="prepared train Parquet")]
 McOpt = Annotated[Path, typer.Option(help="MC artifact directory")]
 OutDirOpt = Annotated[Path, typer.Option(help="output artifact directory")]
 MetricsOutOpt = Annotated[Path, typer.Option(help="metrics JSON")]
+TestDataOpt = Annotated[Path, typer.Option(help="prepared test Parquet")]
+DetailOutOpt = Annotated[
+    Path, typer.Option(help="metrics.json's detail: every metric per category, counts, units")
+]
+PredictionsOutOpt = Annotated[Path, typer.Option(help="per-sample predictions Parquet")]
 ProgressOpt = Annotated[bool, typer.Option(help="progress bars")]
 
 F = TypeVar("F", bound=Callable[..., Any])

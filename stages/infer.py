@@ -18,11 +18,10 @@ import typer
 
 from pipeline.data.prepared import load_unlabeled
 from pipeline.errors import DataError
-from pipeline.nets import build_model
+from pipeline.nets.checkpoint import load_checkpoint, net_from_checkpoint
 from pipeline.pseudo.inference import mc_inference, recursion_alpha
 from pipeline.pseudo.io import merge_shards, write_mc
 from pipeline.runtime import distributed
-from pipeline.train.checkpoint import load_checkpoint
 from pph import options as opt
 from pph.build import build_model_args, resolve_device, set_threads
 from pph.config import Config, ConfigError, as_dict
@@ -76,11 +75,8 @@ def command(
             raise DataError(
                 f"{model}: the model has no segmentation branch (100 % labels); recursions need one"
             )
-        checkpoint = load_checkpoint(model, model_args)
-        net = build_model(model_args)
-        net.load_state_dict(checkpoint["model"])
         device = distributed.device_for(resolve_device(cfg.train.device), distributed.from_env())
-        net.to(device)
+        net = net_from_checkpoint(load_checkpoint(model, model_args), model, device)
         rows = mc_inference(
             net,
             unlabeled,

@@ -1,4 +1,4 @@
-"""Learning curves for choosing a budget (pipeline.eval.curve, pipeline.data.split)."""
+"""Learning curves for choosing a budget (pipeline.train.curve, pipeline.data.split)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import torch
 
 from pipeline.data.split import choose_labeled, choose_validation, relabel
 from pipeline.errors import UserError
-from pipeline.eval.curve import (
+from pipeline.train.curve import (
     best_budget,
     converged_budget,
     curve_split,

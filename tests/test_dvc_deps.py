@@ -345,16 +345,34 @@ def test_every_dep_line_counts():
     assert not unnoticed, "deleting these dep lines goes unnoticed:\n" + "\n".join(unnoticed)
 
 
-def test_the_check_reads_imports_inside_functions_and_lazy_exports():
+def test_the_check_reads_imports_inside_functions():
     reached = closure(ROOT, [MAIN, "stages.train"])
     assert "pipeline/runtime/numerics.py" in reached and "pph/cli.py" in reached
     assert "pipeline/pseudo/search.py" in reached  # the online search
     assert "pph/data.py" in reached and "stages/prepare.py" not in reached
-    assert "pipeline/pseudo/mc.py" in reached  # engine.mc_predict, inside the function
-    evaluate = closure(ROOT, [MAIN, "stages.evaluate"])
-    assert "pipeline/pseudo/__init__.py" in evaluate
-    assert "pipeline/pseudo/search.py" not in evaluate  # pipeline/pseudo/__init__ is lazy
+    assert "pipeline/synth/__init__.py" in reached  # pph.data.synth_config, inside the function
+    assert "pipeline/pseudo/inference.py" not in reached  # inference is not in the trainer
     assert "pipeline/pseudo/search.py" in closure(ROOT, ["stages.filter"])  # via labelling
+
+
+def test_prediction_code_lives_apart_from_training_code():
+    """The baseline (mean shapes) depends on no network, training or pseudo-label code, and a
+    model's evaluation on no pseudo-label code: editing a loss re-runs neither the baseline
+    nor, through them, anything that only reads predictions (issue #42)."""
+    baseline = closure(ROOT, [MAIN, "stages.baseline"])
+    assert "pipeline/eval/baseline.py" in baseline
+    heavy = ("pipeline/nets/", "pipeline/train/", "pipeline/pseudo/")
+    assert not [p for p in baseline if p.startswith(heavy)]
+    evaluate = closure(ROOT, [MAIN, "stages.evaluate"])
+    assert "pipeline/nets/inference.py" in evaluate
+    assert not [p for p in evaluate if p.startswith("pipeline/pseudo/")]
+    for package in ("pipeline.pseudo", "pipeline.eval"):
+        folder = ROOT / package.replace(".", "/")
+        modules = [f"{package}.{f.stem}" for f in sorted(folder.glob("*.py"))
+                   if f.stem != "__init__"]
+        for module in modules:  # learning curves, which train, are pipeline.train.curve
+            assert not [p for p in closure(ROOT, [module]) if p.startswith("pipeline/train/")], (
+                module)
 
 
 def test_cli_imports_are_followed_whatever_they_are(tmp_path):

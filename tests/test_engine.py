@@ -16,13 +16,13 @@ from pipeline.data.prepared import PreparedData
 from pipeline.errors import DataError
 from pipeline.hulls import load_hulls
 from pipeline.nets import ModelArgs, build_model
-from pipeline.train.checkpoint import load_checkpoint
+from pipeline.nets.checkpoint import load_checkpoint
+from pipeline.pseudo.inference import mc_predict
 from pipeline.train.engine import (
     TrainArgs,
     TrainSet,
     epoch_batches,
     make_optimizer,
-    mc_predict,
     train,
 )
 from pipeline.train.losses import LossWeights

@@ -12,6 +12,7 @@ from pipeline.data.parquet import write_table
 from pipeline.data.prepared import PreparedData, load_prepared, write_prepared
 from pipeline.data.synthetic import synthetic_records
 from pipeline.errors import DataError
+from pipeline.eval.baseline import evaluate_baseline
 from pipeline.eval.evaluation import (
     METRICS,
     check_metrics,
@@ -35,7 +36,6 @@ from pipeline.eval.predictions import (
     read_predictions,
     write_predictions,
 )
-from pipeline.eval.run import evaluate_baseline
 from pipeline.hulls import load_hulls
 from pipeline.synth import SynthConfig
 

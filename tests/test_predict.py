@@ -13,9 +13,10 @@ import pyarrow.parquet as pq
 import pytest
 
 from pipeline.data.pascal3d import CropWindow, crop_image
-from pipeline.data.prepared import load_prepared
+from pipeline.data.prepared import class_masks, load_prepared
 from pipeline.errors import DataError, UserError
 from pipeline.eval.run import evaluate_model
+from pipeline.nets.inference import predict as net_predict
 from pipeline.ops.coords import points3d_to_pixels, to_pixels
 from pipeline.predict import (
     MAX_PIXELS,
@@ -27,8 +28,6 @@ from pipeline.predict import (
     reduction_factor,
     window_for,
 )
-from pipeline.train.engine import predict as engine_predict
-from pipeline.train.trainset import class_masks
 
 N = 4
 
@@ -38,7 +37,7 @@ def tiny(tiny_pipeline):
     model = load_model(tiny_pipeline.root / "models/r0/model.pt")
     data = load_prepared(tiny_pipeline.root / "data/prepared/test.parquet", model.hulls)
     data = data.subset(np.arange(0, len(data), max(1, len(data) // N))[:N])
-    ref = engine_predict(model.net, data.images, class_masks(data, model.hulls), 8, progress=False)
+    ref = net_predict(model.net, data.images, class_masks(data, model.hulls), 8, progress=False)
     return tiny_pipeline, model, data, ref
 
 
@@ -366,7 +365,7 @@ def test_a_checkpoint_loads_without_the_imagenet_file_it_was_trained_from(tmp_pa
 
     from pipeline.hulls import load_hulls
     from pipeline.nets import build_model
-    from pipeline.train.checkpoint import save_checkpoint
+    from pipeline.nets.checkpoint import save_checkpoint
 
     hulls = load_hulls("synthetic", ["car"])
     args = tiny_args(num_keypoints=hulls.num_keypoints, num_seg_classes=hulls.num_classes,

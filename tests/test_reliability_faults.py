@@ -29,9 +29,9 @@ import torch
 
 import pipeline.data.parquet as parquet_io
 from pipeline.data.parquet import read_table, write_table
+from pipeline.nets.checkpoint import load_checkpoint, save_checkpoint
 from pipeline.pseudo.io import read_artifact, write_part
 from pipeline.runtime.atomic import atomic_dir, remove_leftovers, write_bytes, write_text
-from pipeline.train.checkpoint import load_checkpoint, save_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 INPUTS = {  # what each stage reads, copied from the fixture's run directory

@@ -183,6 +183,12 @@ class PreparedData(NamedTuple):
         )
 
 
+def class_masks(data: PreparedData, hulls: HullSet) -> np.ndarray:
+    """``(N, K)`` bool: keypoint ``k`` belongs to sample ``n``'s category (the networks'
+    ``class_mask``, the paper's zeta_z)."""
+    return hulls.keypoint_category()[None, :] == data.category_index[:, None]
+
+
 def load_prepared(path: str | Path, hulls: HullSet) -> PreparedData:
     """Read and decode a prepared Parquet file, checking it against ``hulls``."""
     path = Path(path)

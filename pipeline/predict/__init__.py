@@ -47,7 +47,7 @@ Outputs per image ``i`` of category ``z`` (``k_z`` local keypoints, hull order):
   and files decoded at full size, the decode factor for a reduced file;
   ``segmentation_network[i]`` the network's ``(S, S)`` map;
 - with ``mc > 0``: ``certain[i]`` bool on the same grid, ``p_value_network[i]`` the
-  ``(S, S)`` float32 p-values (MC-dropout Welch test, :func:`pipeline.train.engine.mc_predict`)
+  ``(S, S)`` float32 p-values (MC-dropout Welch test, :func:`pipeline.pseudo.inference.mc_predict`)
   and ``p_value[i]`` those on the map grid, float32, computed when indexed (not stored: a
   full-resolution float map of a large photo would be 4 bytes per source pixel).
 

@@ -3,7 +3,6 @@ predicted and mapped back to source pixels (:class:`PPHPredictor`, :class:`Predi
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -12,7 +11,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from pipeline.data.pascal3d import (
     CropWindow,
@@ -21,7 +19,9 @@ from pipeline.data.pascal3d import (
 from pipeline.errors import DataError, UserError
 from pipeline.eval.evaluation import keypoints_px
 from pipeline.hulls import HullSet, load_hulls
-from pipeline.nets import ModelArgs, PPHNet, build_model
+from pipeline.nets import PPHNet
+from pipeline.nets.checkpoint import load_checkpoint, net_from_checkpoint
+from pipeline.nets.inference import predict as net_predict
 from pipeline.ops.coords import points3d_to_pixels
 from pipeline.predict.crop import area_crop, map_shape, segmentation_to_source, window_for
 from pipeline.predict.decode import (
@@ -31,8 +31,6 @@ from pipeline.predict.decode import (
     as_rgb,
     decode_for,
 )
-from pipeline.train.checkpoint import load_checkpoint
-from pipeline.train.engine import image_tensor
 
 
 def check_options(
@@ -269,28 +267,12 @@ class PPHPredictor:
         crops, windows = self.prepare(images, boxes, enlarge)
         cat_index = np.array([self.hulls.category_index(c) for c in categories], np.int64)
         class_mask = self.hulls.keypoint_category()[None, :] == cat_index[:, None]
-        dev = torch.device(self.device)
-        kp2n, kp3n, canon, seg = [], [], [], []
-        for start in tqdm(
-            range(0, n, batch_size), desc="predict", disable=not progress, leave=False
-        ):
-            sl = slice(start, start + batch_size)
-            x = image_tensor(crops[sl], dev)
-            out = self.net(x, torch.from_numpy(class_mask[sl]).to(dev))
-            kp2n.append(out.keypoints_2d.float().cpu().numpy())
-            kp3n.append(out.keypoints_3d.float().cpu().numpy())
-            canon.append(out.canonical_shape.float().cpu().numpy())
-            if out.segmentation_logits is not None:
-                seg.append(out.segmentation_logits.argmax(1).to(torch.uint8).cpu().numpy())
+        pred = net_predict(self.net, crops, class_mask, batch_size, self.device, progress)
         s = self.image_size
-        k = self.hulls.num_keypoints
-        kp2n_a = np.concatenate(kp2n) if kp2n else np.zeros((0, k, 2), np.float32)
-        kp3n_a = np.concatenate(kp3n) if kp3n else np.zeros((0, k, 3), np.float32)
-        canon_a = np.concatenate(canon) if canon else np.zeros((0, k, 3), np.float32)
-        seg_a = np.concatenate(seg) if seg else None
+        kp2n_a, kp3n_a, canon_a, seg_a = pred
         mcp = None
         if mc > 0 and n and self.net.segmentation is not None:
-            from pipeline.train.engine import mc_predict
+            from pipeline.pseudo.inference import mc_predict
 
             mcp = mc_predict(
                 self.net,
@@ -403,11 +385,8 @@ def load_model(
     ckpt = load_checkpoint(path)
     config = ckpt.get("config") or {}
     data = config.get("data") or {}
-    stored_args = dict(ckpt.get("model_args") or {})
-    try:
-        model_args = ModelArgs(**stored_args)
-    except TypeError as exc:
-        raise DataError(f"{path}: field model_args: {exc}") from None
+    net = net_from_checkpoint(ckpt, path, device)
+    model_args = net.args
     if hulls is None:
         name = data.get("hulls")
         if not name:
@@ -424,14 +403,5 @@ def load_model(
             f"keypoints / {model_args.num_seg_classes} classes, hull set {hulls.name!r} has "
             f"{hulls.num_keypoints} / {hulls.num_classes}"
         )
-    # every weight is in the checkpoint: never read the ImageNet file it was trained from (it
-    # need not exist on this machine)
-    net = build_model(dataclasses.replace(model_args, backbone_weights=None))
-    try:
-        net.load_state_dict(ckpt["model"])
-    except (KeyError, RuntimeError) as exc:
-        first = str(exc).splitlines()[0][:160]
-        raise DataError(f"{path}: field model: not loadable ({first})") from None
-    net.to(torch.device(device))
     enlarge = float((data.get("pascal3d") or {}).get("bbox_enlarge", 1.1))
     return PPHPredictor(net, hulls, model_args.image_size, enlarge, device, str(path))

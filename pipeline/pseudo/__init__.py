@@ -16,42 +16,11 @@ Modules, in pipeline order:
 * :mod:`~pipeline.pseudo.agreement`: the segmentation pseudo-labels.
 * :mod:`~pipeline.pseudo.search`: 2D pseudo-targets by exploration-exploitation (eqs. 6-8).
 
-Over a whole unlabeled set, for the stages: :mod:`~pipeline.pseudo.inference` (MC-dropout rows,
-``infer``), :mod:`~pipeline.pseudo.labelling` (``filter`` and ``search``),
-:mod:`~pipeline.pseudo.quality` (their metrics) and :mod:`~pipeline.pseudo.io` (the artifacts).
+Over a whole unlabeled set, for the stages: :mod:`~pipeline.pseudo.inference` (MC-dropout
+inference of a model, the ``infer`` rows), :mod:`~pipeline.pseudo.labelling` (``filter`` and
+``search``), :mod:`~pipeline.pseudo.quality` (their metrics) and :mod:`~pipeline.pseudo.io`
+(the artifacts).
+
+Import the submodules themselves (``from pipeline.pseudo.mc import mc_certainty``): this file
+imports nothing, so each stage depends on the modules it uses only.
 """
-
-# The names below load their module on first use (PEP 562), not on ``import pipeline.pseudo``:
-# importing one submodule (``pipeline.pseudo.mc`` for MC dropout in training) runs this file, and
-# an eager import of every submodule would tie each stage's DVC code dependencies to all of them
-# (tests/test_dvc_deps.py follows the imports of each stage).
-_EXPORTS = {
-    "UNCERTAIN": "agreement",
-    "PseudoLabels": "agreement",
-    "make_pseudo_labels": "agreement",
-    "MCResult": "mc",
-    "mc_certainty": "mc",
-    "SearchResult": "search",
-    "draw_noise": "search",
-    "search_pseudo_targets": "search",
-    "sigma_to_px": "search",
-    "VisibilityResult": "visibility",
-    "estimate_visibility": "visibility",
-    "welch_t_test": "welch",
-}
-
-__all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    if name not in _EXPORTS:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *_EXPORTS})

@@ -1,6 +1,6 @@
 """The benchmark report's learning curves: a table per curve and one figure, from the records
 ``pph benchmark curve`` writes (:func:`pph.tools.benchmark.curve_record`: ``labeled_fraction``,
-``settings``, ``points`` of :func:`pipeline.eval.curve.learning_curve`, ``choice``)."""
+``settings``, ``points`` of :func:`pipeline.train.curve.learning_curve`, ``choice``)."""
 
 from __future__ import annotations
 

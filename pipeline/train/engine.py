@@ -18,7 +18,7 @@ number)``, so its result does not depend on which process runs which batch.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
@@ -27,6 +27,7 @@ import torch
 from tqdm import tqdm
 
 from pipeline.nets import PPHNet
+from pipeline.nets.inference import image_tensor
 from pipeline.train.losses import Criterion, LossWeights, Targets, check_finite, weighted_total
 from pipeline.train.optim import PortableAdamW
 
@@ -107,11 +108,6 @@ def epoch_batches(
         parts = [lab_stream[b * n_lab : (b + 1) * n_lab], unl_stream[b * n_unl : (b + 1) * n_unl]]
         batches.append(np.concatenate(parts))
     return batches
-
-
-def image_tensor(images: np.ndarray, device: torch.device) -> torch.Tensor:
-    """``(B, H, W, 3)`` uint8 images as a ``(B, 3, H, W)`` float tensor in [0, 1] on ``device``."""
-    return torch.from_numpy(images).to(device).permute(0, 3, 1, 2).float() / 255.0
 
 
 def to_tensors(
@@ -266,159 +262,3 @@ def train(
         if on_epoch_end is not None:
             on_epoch_end(epoch, log)
     return logs
-
-
-class Predictions(NamedTuple):
-    """Model outputs on a dataset, numpy, normalised units (see the package docstring)."""
-
-    keypoints_2d: np.ndarray  # (N, K, 2)
-    keypoints_3d: np.ndarray  # (N, K, 3)
-    segmentation: np.ndarray | None  # (N, H, W) uint8 argmax labels, or None
-
-
-@torch.no_grad()
-def predict(
-    model: PPHNet,
-    images: np.ndarray,
-    class_mask: np.ndarray,
-    batch_size: int,
-    device: str = "cpu",
-    progress: bool = True,
-    desc: str = "predict",
-) -> Predictions:
-    """Deterministic (eval-mode) predictions for ``images (N, H, W, 3)`` uint8."""
-    torch_device = torch.device(device)
-    model.eval()
-    points_2d, points_3d, seg_maps = [], [], []
-    for start in tqdm(
-        range(0, len(images), batch_size), desc=desc, disable=not progress, leave=False
-    ):
-        rows = slice(start, start + batch_size)
-        batch = image_tensor(images[rows], torch_device)
-        outputs = model(batch, torch.from_numpy(class_mask[rows]).to(torch_device))
-        points_2d.append(outputs.keypoints_2d.float().cpu().numpy())
-        points_3d.append(outputs.keypoints_3d.float().cpu().numpy())
-        if outputs.segmentation_logits is not None:
-            seg_maps.append(outputs.segmentation_logits.argmax(1).to(torch.uint8).cpu().numpy())
-    n_keypoints = class_mask.shape[1]
-    size = images.shape[1]
-    return Predictions(
-        np.concatenate(points_2d) if points_2d else np.zeros((0, n_keypoints, 2), np.float32),
-        np.concatenate(points_3d) if points_3d else np.zeros((0, n_keypoints, 3), np.float32),
-        (np.concatenate(seg_maps) if seg_maps else np.zeros((0, size, size), np.uint8))
-        if model.segmentation is not None
-        else None,
-    )
-
-
-class MCPredictions(NamedTuple):
-    """One deterministic pass of T_B, T_R, T_Y, T_X and N_D dropout passes of T_S."""
-
-    keypoints_2d: np.ndarray  # (N, K, 2) normalised
-    keypoints_3d: np.ndarray  # (N, K, 3) normalised units
-    labels: np.ndarray  # (N, H, W) uint8, most probable class by mean softmax
-    certain: np.ndarray  # (N, H, W) bool, Welch p < alpha
-    p_value: np.ndarray  # (N, H, W) float32
-    mean_prob: np.ndarray  # (N, H, W) float32
-
-
-@torch.no_grad()
-def mc_predict(
-    model: PPHNet,
-    images: np.ndarray,
-    class_mask: np.ndarray,
-    n_dropout: int,
-    alpha: float,
-    batch_size: int,
-    device: str = "cpu",
-    progress: bool = True,
-    seed: int | None = None,
-    batch_index: Sequence[int] | None = None,
-) -> MCPredictions:
-    """MC-dropout inference (paper sec. 4.1): backbone, transformer and lifter run **once**
-    per image in eval mode; the segmentation branch runs ``n_dropout`` times with dropout on,
-    all passes sharing one batched tensor (:meth:`PPHNet.segment_mc`).
-
-    Batches are ``images[j * batch_size : (j + 1) * batch_size]``. Seeding: with ``seed``
-    None the dropout masks come from torch's global generator as it stands; with a ``seed``
-    the generator is re-seeded before batch ``j`` from :func:`mc_batch_seed` ``(seed,
-    batch_index[j])`` (default ``batch_index[j] = j``), so a batch's masks depend on the seed
-    and its global number only. A shard that runs global batches ``g0, g1, ...`` (whole, see
-    :func:`pipeline.runtime.distributed.shard_positions`) passes their images and ``batch_index=[g0,
-    g1, ...]`` and gets exactly the rows a single process computes for them.
-
-    Resolution: T_S predicts at stride 4 and its full-resolution logits are a bilinear x4
-    interpolation of those, so the per-pixel Welch test runs on the native stride-4 logits of
-    the N_D passes (16x fewer pixels than the interpolated maps). The results are brought to
-    image resolution by bilinear interpolation of the mean softmax (labels = its argmax) and of
-    the p-values; a pixel is certain when its interpolated p-value is below ``alpha`` and its
-    label equals the native label it lies in (so a certainty never refers to another class).
-    """
-    from pipeline.pseudo.mc import mc_certainty, mean_softmax
-
-    torch_device = torch.device(device)
-    if len(images) == 0:  # e.g. a shard without batches
-        n_keypoints, size = class_mask.shape[1], images.shape[1]
-        empty = np.zeros((0, size, size), np.float32)
-        return MCPredictions(
-            np.zeros((0, n_keypoints, 2), np.float32),
-            np.zeros((0, n_keypoints, 3), np.float32),
-            empty.astype(np.uint8),
-            empty.astype(bool),
-            empty,
-            empty,
-        )
-    model.eval()
-    model.set_mc_dropout(True)
-    chunks: dict[str, list] = {k: [] for k in MCPredictions._fields}
-    size = images.shape[1]
-    starts = range(0, len(images), batch_size)
-    if batch_index is not None and len(batch_index) != len(starts):
-        raise ValueError(
-            f"mc_predict: batch_index has {len(batch_index)} entries for {len(starts)} batches"
-        )
-    try:
-        for j, start in enumerate(
-            tqdm(starts, desc="mc-dropout", disable=not progress, leave=False)
-        ):
-            if seed is not None:
-                torch.manual_seed(
-                    mc_batch_seed(seed, j if batch_index is None else int(batch_index[j]))
-                )
-            rows = slice(start, start + batch_size)
-            batch = image_tensor(images[rows], torch_device)
-            feats = model.forward_features(batch)
-            masks = torch.from_numpy(class_mask[rows]).to(torch_device)
-            outputs = model.forward_heads(feats, masks, with_segmentation=False)
-            logits = model.segment_mc(feats, n_dropout, full_resolution=False)  # (N_D,B,S,h,w)
-            passes = logits.transpose(0, 1).float().cpu()  # (B, N_D, S, h, w): native stride 4
-            mean_prob = mean_softmax(passes)  # (B, S, h, w), for the test and the full maps
-            mc = mc_certainty(passes, alpha, mean_prob=mean_prob)
-            full_prob = torch.nn.functional.interpolate(
-                mean_prob.float(), size=(size, size), mode="bilinear", align_corners=False
-            )
-            best, labels = full_prob.max(dim=1)  # (B, H, W)
-            p_full = torch.nn.functional.interpolate(
-                torch.from_numpy(mc.p_value)[:, None],
-                size=(size, size),
-                mode="bilinear",
-                align_corners=False,
-            )[:, 0]
-            native = torch.from_numpy(mc.labels.astype(np.int64))[:, None].float()
-            native = torch.nn.functional.interpolate(native, size=(size, size), mode="nearest")
-            same = labels.cpu() == native[:, 0].long()
-            chunks["keypoints_2d"].append(outputs.keypoints_2d.float().cpu().numpy())
-            chunks["keypoints_3d"].append(outputs.keypoints_3d.float().cpu().numpy())
-            chunks["labels"].append(labels.to(torch.uint8).cpu().numpy())
-            chunks["certain"].append(((p_full < alpha) & same).numpy())
-            chunks["p_value"].append(p_full.numpy().astype(np.float32))
-            chunks["mean_prob"].append(best.cpu().numpy().astype(np.float32))
-    finally:
-        model.set_mc_dropout(False)
-    return MCPredictions(*(np.concatenate(chunks[k]) for k in MCPredictions._fields))
-
-
-def mc_batch_seed(seed: int, batch: int) -> int:
-    """The torch seed of MC batch number ``batch`` (a 63-bit mix of ``(seed, batch)``)."""
-    state = np.random.SeedSequence([int(seed), int(batch), 0x4D43]).generate_state(2, np.uint64)
-    return int(state[0] >> np.uint64(1))

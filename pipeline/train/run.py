@@ -34,10 +34,10 @@ from pipeline.data.prepared import PreparedData
 from pipeline.errors import DataError
 from pipeline.hulls import HullSet
 from pipeline.nets import ModelArgs, build_model
+from pipeline.nets.checkpoint import load_checkpoint, save_checkpoint
 from pipeline.runtime import distributed
 from pipeline.runtime.atomic import write_text
 from pipeline.runtime.fingerprint import fingerprint
-from pipeline.train.checkpoint import load_checkpoint, save_checkpoint
 from pipeline.train.engine import TrainArgs, make_optimizer, train
 from pipeline.train.online import OnlineSearch, OnlineSetup
 from pipeline.train.trainset import recursion_trainset

@@ -6,16 +6,11 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.data.prepared import PreparedData
+from pipeline.data.prepared import PreparedData, class_masks
 from pipeline.errors import DataError
 from pipeline.hulls import HullSet
 from pipeline.ops.coords import to_normalised
 from pipeline.train.engine import TrainSet
-
-
-def class_masks(data: PreparedData, hulls: HullSet) -> np.ndarray:
-    """``(N, K)`` bool category membership of every sample."""
-    return hulls.keypoint_category()[None, :] == data.category_index[:, None]
 
 
 def labeled_trainset(data: PreparedData, hulls: HullSet) -> TrainSet:
@@ -92,7 +87,6 @@ def recursion_trainset(
 
 
 __all__ = [
-    "class_masks",
     "concat",
     "labeled_trainset",
     "recursion_trainset",

@@ -2,6 +2,8 @@
 
 Loading always uses ``torch.load(..., weights_only=True)`` (no arbitrary unpickling) and checks
 the stored model arguments against the expected ones, naming the first mismatch.
+:func:`net_from_checkpoint` is the one way from a checkpoint to its network:
+``PPHNet(ModelArgs(**checkpoint["model_args"]))`` with the stored weights.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import torch
 
 import pipeline
 from pipeline.errors import DataError
+from pipeline.nets.model import ModelArgs, PPHNet, build_model
 from pipeline.runtime.atomic import atomic_path
 
 FORMAT = "pph-checkpoint"
@@ -71,3 +74,24 @@ def load_checkpoint(path: str | Path, expect_model_args: Any | None = None) -> d
                     f"the configuration expects {want.get(key)!r}"
                 )
     return ckpt
+
+
+def net_from_checkpoint(
+    checkpoint: dict[str, Any], where: str | Path, device: str = "cpu"
+) -> PPHNet:
+    """The network of a :func:`load_checkpoint` result, built from its stored model arguments
+    with its weights, in eval mode on ``device``. Every weight is in the checkpoint, so the
+    ImageNet file it was trained from is never read (it need not exist on this machine).
+    Raises :class:`DataError` naming ``where`` and the field for arguments or weights that do
+    not make a model."""
+    try:
+        args = ModelArgs(**dict(checkpoint.get("model_args") or {}))
+    except TypeError as exc:
+        raise DataError(f"{where}: field model_args: {exc}") from None
+    net = build_model(dataclasses.replace(args, backbone_weights=None))
+    try:
+        net.load_state_dict(checkpoint["model"])
+    except (KeyError, RuntimeError) as exc:
+        first = str(exc).splitlines()[0][:160]
+        raise DataError(f"{where}: field model: not loadable ({first})") from None
+    return net.to(torch.device(device)).eval()
