@@ -12,7 +12,7 @@ LOCK := requirements.lock
 # where the lock's torch (the CPU build) lies; pip's own configuration may name it too
 WHEELS ?= /opt/wheels
 
-.PHONY: setup test repro check-repro bench lint clean-venv lock check-lock gpu-check gpu-wheels
+.PHONY: setup test test-fast repro check-repro bench lint clean-venv lock check-lock gpu-check gpu-wheels
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -42,6 +42,11 @@ check-lock:
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
+
+# the suite without the `slow` marker (the DVC reproductions, the PASCAL3D+ smoke run, the
+# cost model's and gpu-check's end-to-end runs): for the edit-test loop, not for CI
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -m "not slow"
 
 # `make repro` runs the DAG on params.yaml (the default profile); `make repro PROFILE=tiny`
 # runs it as a DVC experiment with profiles/tiny.yaml's values (dvc exp run -S ...);
