@@ -36,10 +36,11 @@ GOAL_SHARE = 0.10
 STAGES = ("infer", "filter", "search", "train", "evaluate")
 
 
-def stage_commands(out: Path, params: Path) -> list[tuple[str, list[str]]]:
+def stage_commands(out: Path, params: Path, detail: bool = True) -> list[tuple[str, list[str]]]:
     """Recursion r1's stage commands as dvc.yaml spells them, reading ``params``, writing
     under ``out`` and reading the workspace's prepared data and ``models/r0`` (absolute paths,
-    so they run from any directory)."""
+    so they run from any directory). ``detail``: evaluate writes its per-category detail
+    beside metrics.json (code before that split has no ``--detail-out``)."""
     cli = [sys.executable, "-m", "pph"]
     train = str(ROOT / "data/prepared/train.parquet")
     data = ["--data", train]
@@ -126,8 +127,7 @@ def stage_commands(out: Path, params: Path) -> list[tuple[str, list[str]]]:
                 str(ROOT / "data/prepared/test.parquet"),
                 "--metrics-out",
                 str(out / "metrics.json"),
-                "--detail-out",
-                str(out / "per_category.json"),
+                *(["--detail-out", str(out / "per_category.json")] if detail else []),
                 "--predictions-out",
                 str(out / "predictions.parquet"),
             ],
@@ -160,9 +160,10 @@ def run(quick: bool = False) -> dict:
                 sides["reference"] = (reference, reference / "params.yaml")
                 sources["reference"] = f"git {REFERENCE}:params.yaml"
             commands = {}
-            for side, (_, side_params) in sides.items():
+            for side, (code, side_params) in sides.items():
                 (tmp / side).mkdir()
-                commands[side] = dict(stage_commands(tmp / side, side_params))
+                detail = "detail_out" in (code / "stages/evaluate.py").read_text()
+                commands[side] = dict(stage_commands(tmp / side, side_params, detail))
             times: dict[str, dict[str, float]] = {side: {} for side in sides}
             for stage in STAGES:
                 for side, (code, _) in sides.items():
