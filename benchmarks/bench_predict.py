@@ -247,8 +247,9 @@ def run(
         "cases": rows,
         "goal_mb_at_48mp": GOAL_MB_AT_48,
         "peak_rss_mb_at_48mp": None if at48 is None else at48["today"]["peak_rss_mb"],
-        "goal_met": (at48 is None or at48["today"]["peak_rss_mb"] <= GOAL_MB_AT_48)
-        and all(t["status"] in ("ok", "refused") for t in today),
+        # None: nothing failed, but the 48 MP case did not run (--quick): not measured
+        "goal_met": False if any(t["status"] not in ("ok", "refused") for t in today)
+        else None if at48 is None else at48["today"]["peak_rss_mb"] <= GOAL_MB_AT_48,
         "cpus": os.cpu_count(),
     }
 
@@ -285,7 +286,8 @@ def show(r: dict) -> None:
             f"{cells[0]:>30}  {cells[1]:>30}"
         )
     at48 = r["peak_rss_mb_at_48mp"]
-    verdict = "met" if r["goal_met"] else "NOT met"
+    verdict = {True: "met", False: "NOT met", None: "not measured (no 48 MP case: --quick)"}[
+        r["goal_met"]]
     where = "" if at48 is None else f"; today at 48 MP: {at48:.0f} MB"
     print(f"  goal: <= {r['goal_mb_at_48mp']} MB at 48 MP and never over the cap: {verdict}{where}")
 
