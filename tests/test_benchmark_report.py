@@ -31,16 +31,9 @@ from pipeline.report.gallery import (
     tile_scale,
 )
 from pipeline.report.seeds import LEVER_SEED, SELF_TRAINING_SEED
-from pipeline.report.study import (
-    RunSpec,
-    curves,
-    gap_closed,
-    plot_test_curves,
-    plot_unlabeled_curves,
-    render_detail,
-    render_markdown,
-    summarise,
-)
+from pipeline.report.study import RunSpec, curves, gap_closed, summarise
+from pipeline.report.study_figures import plot_test_curves, plot_unlabeled_curves
+from pipeline.report.study_markdown import render_detail, render_markdown
 from pipeline.report.summary import (
     build_report,
     read_json,
@@ -293,7 +286,7 @@ def test_plan_names_each_labeled_share_once():
 
 
 def test_plane_choice_stats_matches_counting():
-    from pipeline.report.study import plane_choice_stats
+    from pipeline.report.search_choices import plane_choice_stats
 
     cats = ["car", "car", "chair"]
     plane = [np.array([0, 1, -1, 1]), np.array([1, 1, 2, -1]), np.array([0, 0, 3])]
@@ -694,7 +687,7 @@ def test_throughput_section_quotes_both_benchmarks():
 def test_pseudo_table_shows_the_object_columns_where_a_run_has_them():
     """Runs made before the filter reported the object's share keep records without those
     keys (curves leaves them out); their rows show – and the others' show the figures."""
-    from pipeline.report.study import _pseudo_tables
+    from pipeline.report.study_markdown import _pseudo_tables
 
     old = _run([16.0, 15.0], [12.0, 11.0])
     new = _run([16.0, 15.0], [12.0, 11.0])

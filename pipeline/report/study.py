@@ -4,10 +4,11 @@ at one fraction, the seed-to-seed spread, the goals, and the recursion figures.
 
 Input is one dictionary per experiment run, ``{recursion: {"metrics": ..., "filter": ...,
 "search": ...}}``, with the JSON the ``evaluate``, ``filter`` and ``search`` stages write
-(``reports/<rK>/{metrics,filter,search}.json``); :func:`summarise` turns a set of runs into one
-JSON-able summary of their :func:`curves`, :func:`render_markdown` and :func:`plot_test_curves` /
-:func:`plot_unlabeled_curves` present it. Nothing here runs DVC or reads files: ``pph
-benchmark report`` collects the runs (pph/tools/bench_runs.py).
+(``reports/<rK>/{per_category,filter,search}.json``); :func:`summarise` turns a set of runs
+into one JSON-able summary of their :func:`curves`; :mod:`pipeline.report.study_markdown` and
+:mod:`pipeline.report.study_figures` present it (the search's plane choices:
+:mod:`pipeline.report.search_choices`). Nothing here runs DVC or reads files: ``pph benchmark
+report`` collects the runs (pph/tools/bench_runs.py).
 """
 
 from __future__ import annotations
@@ -17,14 +18,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
-from pipeline.eval.evaluation import UNITS
-from pipeline.eval.metrics import SOURCE_PX
-from pipeline.report.charts import finish, unit_label
 from pipeline.report.seeds import (
     LEVER_SEED,
-    PAIRED_METRICS,
     improves_every_step,
     last_value,
     mean_curve,
@@ -34,7 +29,6 @@ from pipeline.report.seeds import (
     step_changes,
     worst_step,
 )
-from pipeline.report.tables import LABELS
 
 TEST_METRICS = ("mpjpe", "stress", "l2_all", "l2_vis", "miou")
 UNLABELED_METRICS = ("l2_all", "mpjpe", "miou")
@@ -243,14 +237,14 @@ def _goals(found: dict, seeds: dict[str, dict[int, str]], paired: dict[str, Any]
         final = paired[m]["full"]["mean"]
         closed = gap_closed(r0[0] if r0 else None, final, full_vals[m])
         goals.append(_goal(f"final recursion closes >= 50 % of the {label} gap (recursion 0 "
-                           "-> 100 % model), mean over seeds", closed, _f(closed, pct=True),
+                           "-> 100 % model), mean over seeds", closed, cell(closed, pct=True),
                            None if closed is None else closed >= 0.5))
     for m, label, higher in (("mpjpe", "MPJPE", False), ("l2_all", "2D L2 (all)", False),
                              ("miou", "mIoU (segmentation branch)", True)):
         worst = worst_step(step_changes(names, found, "test", m), higher_is_better=higher)
         shown = "–" if worst is None else (
             f"worst mean step {worst['step']} {worst['mean']:+.3f}, seed std of that step "
-            f"{_f(worst['std'], digits=3)}")
+            f"{cell(worst['std'], digits=3)}")
         goals.append(_goal(f"no recursion worse than the one before on {label} by more than "
                            "the seed std of that step's change", worst, shown,
                            None if worst is None else worst["met"]))
@@ -258,7 +252,7 @@ def _goals(found: dict, seeds: dict[str, dict[int, str]], paired: dict[str, Any]
     rel = None if full is None or st is None else (st - full) / st
     favour = paired["mpjpe"]["paired"]["all_favour_full"]
     n_pairs = len(paired["mpjpe"]["paired"]["per_seed"])
-    shown = (f"{_f(rel, pct=True)}; better on every seed: "
+    shown = (f"{cell(rel, pct=True)}; better on every seed: "
              f"{'–' if favour is None else 'yes' if favour else 'no'} ({n_pairs} paired)")
     goals.append(_goal(">= 10 % better relative MPJPE than plain self-training (means over "
                        "seeds), and better on every seed (paired)", rel, shown,
@@ -285,310 +279,7 @@ def _goals(found: dict, seeds: dict[str, dict[int, str]], paired: dict[str, Any]
 # --------------------------------------------------------------------------------------------
 
 
-def _f(v: float | None, pct: bool = False, digits: int = 2) -> str:
+def cell(v: float | None, pct: bool = False, digits: int = 2) -> str:
     if v is None:
         return "–"
     return f"{v:.1%}" if pct else f"{v:.{digits}f}"
-
-
-DETAIL = "benchmark_runs.md"  # beside benchmark.md: every run's tables
-NOTES = "benchmark_notes.md"  # beside benchmark.md: the narrative, measured by hand
-
-
-def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
-    """``reports/benchmark.md`` from :func:`summarise`'s summary: the tables and figures a
-    reader needs first; ``meta`` carries the title, intro and generated sections. Every run's
-    tables are :func:`render_detail`'s, the narrative is :data:`NOTES`."""
-    s = summary
-    lines = [f"# {meta.get('title', 'Semi-supervised benchmark')}", ""]
-    lines += [meta.get("intro", ""), ""]
-    lines += ["## Table 1: MPJPE and Stress (test split, mean over categories)", "",
-              "| labeled | recursions | MPJPE r0 | MPJPE final | Stress r0 | Stress final |",
-              "|---|---|---|---|---|---|"]
-    for r in s["table"]:
-        lines.append(f"| {r['labeled_fraction']:.0%} | {r['recursions']} | {_f(r['mpjpe_r0'])} | "
-                     f"{_f(r['mpjpe_final'])} | {_f(r['stress_r0'])} | {_f(r['stress_final'])} |")
-    lines += ["", "## Table 3: 2D keypoint L2 (test split, pixels of the 64 px image)", "",
-              "| labeled | L2 all r0 | L2 all final | L2 vis r0 | L2 vis final | mIoU r0 | "
-              "mIoU final |", "|---|---|---|---|---|---|---|"]
-    for r in s["table"]:
-        lines.append(f"| {r['labeled_fraction']:.0%} | {_f(r['l2_all_r0'])} | "
-                     f"{_f(r['l2_all_final'])} | {_f(r['l2_vis_r0'])} | {_f(r['l2_vis_final'])} | "
-                     f"{_f(r['miou_r0'], digits=3)} | {_f(r['miou_final'], digits=3)} |")
-    lines += ["", f"Per recursion and run: [{DETAIL}]({DETAIL}).", ""]
-    lines += [f"## Ablations at {s['ablation_fraction']:.0%} labels (final recursion, test)",
-              "", "| variant | " + " | ".join(LABELS[m] for m in TEST_METRICS) + " |",
-              "|---|" + "---|" * len(TEST_METRICS)]
-    for a in s["ablations"]:
-        lines.append(f"| {a['label']} | " + " | ".join(
-            _f(a[m], digits=3 if m == "miou" else 2) for m in TEST_METRICS) + " |")
-    if s.get("training"):
-        lines += ["", "## Recursion training per labeled fraction (final recursion, test)", "",
-                  "| labeled | variant | MPJPE r0 | MPJPE default | MPJPE variant | L2 all r0 | "
-                  "L2 all default | L2 all variant |", "|---|---|---|---|---|---|---|---|"]
-        for r in s["training"]:
-            lines.append(f"| {r['labeled_fraction']:.0%} | {r['label']} | " + " | ".join(
-                _f(r[f"{m}_{k}"]) for m in ("mpjpe", "l2_all")
-                for k in ("r0", "default", "variant")) + " |")
-    lines += ["", "## Seed-to-seed spread", ""]
-    sp = s["spread"]
-    lines.append(f"Runs at {s['ablation_fraction']:.0%} labels with different seeds: "
-                 f"{', '.join(sp['runs']) or '–'}.")
-    for m in ("mpjpe", "l2_all"):
-        lines.append(f"- {LABELS[m]}: std over seeds of recursion 0 {_f(sp[m]['r0_std'])}, of "
-                     f"the final recursion {_f(sp[m]['final_std'])}, of the gain (final - r0) "
-                     f"{_f(sp[m]['gain_std'])}; gains "
-                     f"{', '.join(f'{x:+.2f}' for x in sp[m]['gains']) or '–'}; every "
-                     f"recursion-to-recursion change "
-                     f"{', '.join(f'{x:+.2f}' for x in sp[m]['steps']) or '–'}")
-    lines += _seed_lines(s["seeds"])
-    lines += ["", "## Goals", ""]
-    lines += _goal_rows(s["goals"])
-    if s.get("levers"):
-        lines += ["", "Each lever across seeds: [" + DETAIL + "](" + DETAIL + ")."]
-    lines += ["", "## Figures", "",
-              "![test metrics against recursion](benchmark/recursions.png)", "",
-              "![unlabeled training samples against recursion](benchmark/unlabeled.png)", ""]
-    for title, body in meta.get("sections", []):
-        lines += [f"## {title}", "", body.strip(), ""]
-    lines += ["## More", "",
-              f"- [{DETAIL}]({DETAIL}) (generated with this file): every run per recursion, the "
-              "levers across seeds, the pseudo-labels on the unlabeled samples, time per run "
-              "and the search's plane choices.",
-              f"- [{NOTES}]({NOTES}) (written by hand, each figure with the command that "
-              "measured it): where we depart from the paper and why, what limits the gain, "
-              "the levers tried, the throughput levers.", ""]
-    if s["missing"]:
-        stale = s.get("stale", {})
-        absent = [m for m in s["missing"] if m not in stale]
-        lines += ["## Not run", ""]
-        if absent:
-            lines += ["Planned but without results: " + ", ".join(absent) + ".", ""]
-        if stale:
-            lines += ["Run, but with other params than the plan's (HEAD's `params.yaml` with "
-                      "the experiment's overrides), so left out until rerun:", ""]
-            lines += [f"- {name}: {'; '.join(found)}" for name, found in stale.items()]
-            lines.append("")
-    return "\n".join(lines).rstrip() + "\n"
-
-
-def render_detail(summary: dict[str, Any], meta: dict[str, Any]) -> str:
-    """``reports/benchmark_runs.md``: every run's test metrics per recursion, each lever across
-    seeds, the pseudo-label tables and ``meta``'s ``detail_sections``."""
-    s = summary
-    lines = [f"# {meta.get('title', 'Semi-supervised benchmark')}: every run", "",
-             "Generated with `benchmark.md` by `pph benchmark report`, from the same records.", "",
-             "## Per recursion (test)", ""]
-    lines += _recursion_table(s, "test", TEST_METRICS)
-    for name, lever in s.get("levers", {}).items():
-        lines += _lever_lines(name, lever)
-    lines += ["", "## Pseudo-labels on the unlabeled training samples", ""]
-    lines += _pseudo_tables(s)
-    lines.append("")
-    for title, body in meta.get("detail_sections", []):
-        lines += [f"## {title}", "", body.strip(), ""]
-    return "\n".join(lines).rstrip() + "\n"
-
-
-def _goal_rows(goals: list[dict[str, Any]]) -> list[str]:
-    lines = ["| goal | measured | met |", "|---|---|---|"]
-    for g in goals:
-        met = "–" if g["met"] is None else ("yes" if g["met"] else "**no**")
-        lines.append(f"| {g['goal']} | {g['shown']} | {met} |")
-    return lines
-
-
-def _paired_table(t: dict[str, Any], method: str, other: str) -> list[str]:
-    """A :func:`seed_table` as markdown rows: per metric the "full" side (labelled
-    ``method``), the "self_training" side (``other``) and their paired difference, per seed
-    with mean and std."""
-    seeds = sorted(set(t["runs"]["full"]) | set(t["runs"]["self_training"]))
-    lines = ["| metric | method | " + " | ".join(f"seed {k}" for k in seeds)
-             + " | mean | std |", "|---|---|" + "---|" * (len(seeds) + 2)]
-    for m in PAIRED_METRICS:
-        for key, label in (("full", method), ("self_training", other),
-                           ("paired", "paired difference")):
-            row = t[m][key]
-            cells = [_f(row["per_seed"].get(k)) for k in seeds]
-            lines.append(f"| {LABELS[m]} | {label} | " + " | ".join(cells)
-                         + f" | {_f(row['mean'])} | {_f(row['std'])} |")
-    return lines
-
-
-def _lever_lines(name: str, lever: dict[str, Any]) -> list[str]:
-    """One lever across seeds: its finals beside the full method's, paired, and the goals."""
-    t = lever["vs_full"]
-    runs, full = t["runs"]["full"], t["runs"]["self_training"]
-    lines = ["", f"## Across seeds: {name} ({lever['label']})", "",
-             f"Runs: {', '.join(runs.values())}; the full method: {', '.join(full.values())}. "
-             "Paired difference = full method - this run on the same seed (positive: the lever "
-             "is better).", ""]
-    lines += _paired_table(t, name, "full method")
-    lines += ["", f"Goals with {name} as the method (against plain self-training's seeds):", ""]
-    return lines + _goal_rows(lever["goals"])
-
-
-def _seed_lines(t: dict[str, Any]) -> list[str]:
-    """The seed table: final test values per seed of both methods, mean, std, paired."""
-    full, st = t["runs"]["full"], t["runs"]["self_training"]
-    lines = ["", "## Seeds: full method and plain self-training (final recursion, test)", "",
-             f"Full method: {', '.join(full.values()) or '–'}; plain self-training: "
-             f"{', '.join(st.values()) or '–'}. Paired difference = self-training - full "
-             "method on the same seed (positive: the full method is better).", ""]
-    return lines + _paired_table(t, "full method", "self-training")
-
-
-def _recursion_table(s: dict, split: str, metrics: tuple[str, ...]) -> list[str]:
-    lines = ["| run | recursion | " + " | ".join(LABELS[m] for m in metrics) + " |",
-             "|---|---|" + "---|" * len(metrics)]
-    for name, c in s["runs"].items():
-        for i, r in enumerate(c["recursions"]):
-            vals = [c[split][m][i] for m in metrics]
-            if all(v is None for v in vals):
-                continue
-            lines.append(f"| {name} | {r} | " + " | ".join(
-                _f(v, digits=3 if m == "miou" else 2) for v, m in zip(vals, metrics,
-                                                                       strict=True)) + " |")
-    return lines
-
-
-def _pseudo_tables(s: dict) -> list[str]:
-    cols = [("unlabeled", "l2_all", "2D err (model)", False),
-            ("unlabeled", "mpjpe", "MPJPE", False),
-            ("unlabeled", "miou", "mIoU", False),
-            ("pseudo", "certain_fraction", "certain px", True),
-            ("pseudo", "certain_accuracy", "certain-px acc.", True),
-            ("pseudo", "correct_certain_fraction", "correct certain px", True),
-            ("pseudo", "object_certain_fraction", "object px certain", True),
-            ("pseudo", "object_certain_accuracy", "object acc.", True),
-            ("pseudo", "direction_accuracy", "depth dir. acc.", True),
-            ("pseudo", "moved_fraction", "kp moved", True),
-            ("pseudo", "target_error_before_px", "target err before", False),
-            ("pseudo", "target_error_after_px", "target err after", False)]
-    lines = ["Model metrics are those of recursion rK's model on the unlabeled samples; the "
-             "pseudo-label columns describe the labels made *for* rK from model r(K-1). "
-             "\"object px certain\" and \"object acc.\": the certain share and the "
-             "certain-pixel accuracy on the true object's pixels (runs made before the filter "
-             "reported them show –).", "",
-             "| run | recursion | " + " | ".join(c[2] for c in cols) + " |",
-             "|---|---|" + "---|" * len(cols)]
-    for name, c in s["runs"].items():
-        if all(v is None for v in c["unlabeled"]["l2_all"]):
-            continue
-        for i, r in enumerate(c["recursions"]):
-            vals = []
-            for part, key, _, pct in cols:
-                # a record of its means only, kept from before a column existed, lacks it
-                v = c[part].get(key, [None] * len(c["recursions"]))[i]
-                vals.append(_f(v, pct=pct, digits=3 if key == "miou" else 2))
-            lines.append(f"| {name} | {r} | " + " | ".join(vals) + " |")
-    return lines
-
-
-def _style_recursion_axis(ax) -> None:
-    from matplotlib.ticker import MaxNLocator
-
-    ax.set_xlabel("recursion")
-    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-    ax.grid(alpha=0.3)
-
-
-def plot_test_curves(summary: dict[str, Any], specs: list[RunSpec]) -> bytes:
-    """PNG, the paper's recursion figure: each test metric against recursion, one line per
-    labeled fraction; the 100 % model as a dashed horizontal line."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    metrics = ("mpjpe", "stress", "l2_all", "l2_vis")
-    fig, axes = plt.subplots(1, len(metrics), figsize=(4 * len(metrics), 3.4))
-    full = summary["full_model"]
-    for ax, m in zip(axes, metrics, strict=True):
-        for s in specs:
-            c = summary["runs"].get(s.name)
-            if c is None or s.group != "fraction" or s.name == full:
-                continue
-            x = [int(r[1:]) for r in c["recursions"]]
-            ax.plot(x, [np.nan if v is None else v for v in c["test"][m]], marker="o",
-                    label=f"{s.labeled_fraction:.0%}")
-        if full and full in summary["runs"]:
-            v = summary["runs"][full]["test"][m][0]
-            if v is not None:
-                ax.axhline(v, ls="--", color="k", lw=1, label="100 % (r0)")
-        ax.set_title(LABELS[m])
-        ax.set_ylabel(unit_label(UNITS[m]))
-        _style_recursion_axis(ax)
-    return finish(fig, axes)
-
-
-def plot_unlabeled_curves(summary: dict[str, Any], specs: list[RunSpec]) -> bytes:
-    """PNG, the paper's figure on unlabeled samples: the models' 2D error, MPJPE and mIoU on
-    the unlabeled training samples, and the certain-pixel accuracy and 2D target error of the
-    pseudo-labels, against recursion, one line per labeled fraction below 100 %."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    panels = [("unlabeled", "l2_all", "2D L2 (all), model", UNITS["l2_all"]),
-              ("unlabeled", "mpjpe", "MPJPE", UNITS["mpjpe"]),
-              ("unlabeled", "miou", "mIoU", UNITS["miou"]),
-              ("pseudo", "certain_accuracy", "certain-pixel accuracy", UNITS["miou"]),
-              ("pseudo", "target_error_after_px", "2D target error (after search)", SOURCE_PX)]
-    fig, axes = plt.subplots(1, len(panels), figsize=(3.7 * len(panels), 3.4))
-    for ax, (part, key, title, unit) in zip(axes, panels, strict=True):
-        for s in specs:
-            c = summary["runs"].get(s.name)
-            if c is None or s.group != "fraction" or s.labeled_fraction >= 1.0:
-                continue
-            x = [int(r[1:]) for r in c["recursions"]]
-            y = [np.nan if v is None else v for v in c[part][key]]
-            ax.plot(x, y, marker="o", label=f"{s.labeled_fraction:.0%}")
-        ax.set_title(title, fontsize=10)
-        ax.set_ylabel(unit_label(unit))
-        _style_recursion_axis(ax)
-    return finish(fig, axes)
-
-
-def plane_choice_stats(categories: list[str], chosen_plane: list[np.ndarray],
-                       chosen_candidate: list[np.ndarray],
-                       planes_per_category: dict[str, int]) -> dict[str, Any]:
-    """How the search's eq. 6-7 choices fall, from a ``targets`` artifact's columns.
-
-    Per keypoint: ``chosen_plane`` (local plane, -1 none) and ``chosen_candidate`` of its
-    plane in the last round (0 reference, > 0 an exploratory candidate won). Returns the share
-    of keypoints without a plane, the share whose plane was won by an exploratory candidate,
-    and per category the share of keypoints choosing each plane (sums to 1 - no-plane), the
-    categories in name order (as ``benchmark.json`` stores them, so a table rendered from the
-    JSON reads the same).
-    """
-    plane = np.concatenate([np.asarray(p) for p in chosen_plane]) if chosen_plane else np.empty(0)
-    cand = (np.concatenate([np.asarray(c) for c in chosen_candidate]) if chosen_candidate
-            else np.empty(0))
-    with_plane = plane >= 0
-    out: dict[str, Any] = {
-        "no_plane": float((~with_plane).mean()) if plane.size else None,
-        "exploratory_win": float((cand[with_plane] > 0).mean()) if with_plane.any() else None,
-        "plane_share": {},
-    }
-    cats = np.asarray(categories)
-    for cat, n_planes in sorted(planes_per_category.items()):
-        rows = np.flatnonzero(cats == cat)
-        if len(rows) == 0:
-            continue
-        p = np.concatenate([np.asarray(chosen_plane[i]) for i in rows])
-        out["plane_share"][cat] = [round(float((p == j).mean()), 4) for j in range(n_planes)]
-    return out
-
-
-def diagnostics_markdown(diag: dict[str, dict]) -> str:
-    """The search's choices per recursion of one run (from :func:`plane_choice_stats`)."""
-    lines = ["| recursion | kp without plane | plane won by an exploratory candidate "
-             "(last round) | plane shares per category |", "|---|---|---|---|"]
-    for r, d in diag.items():
-        shares = "; ".join(f"{c}: " + " ".join(f"{v:.2f}" for v in s)
-                           for c, s in d["plane_share"].items())
-        lines.append(f"| {r} | {_f(d['no_plane'], pct=True)} | "
-                     f"{_f(d['exploratory_win'], pct=True)} | {shares} |")
-    return "\n".join(lines)

@@ -33,18 +33,11 @@ import typer
 
 from pipeline.errors import UserError
 from pipeline.report.curves import curves_markdown, plot_learning_curves
+from pipeline.report.search_choices import diagnostics_markdown, plane_choice_stats
 from pipeline.report.seeds import LEVER_SEED, SELF_TRAINING_SEED
-from pipeline.report.study import (
-    DETAIL,
-    RunSpec,
-    diagnostics_markdown,
-    plane_choice_stats,
-    plot_test_curves,
-    plot_unlabeled_curves,
-    render_detail,
-    render_markdown,
-    summarise,
-)
+from pipeline.report.study import RunSpec, summarise
+from pipeline.report.study_figures import plot_test_curves, plot_unlabeled_curves
+from pipeline.report.study_markdown import DETAIL, render_detail, render_markdown
 from pipeline.report.throughput import throughput_markdown
 from pipeline.runtime.atomic import write_bytes, write_text
 from pph.config import _flatten as flatten_params  # dotted leaves, lists as values
