@@ -69,6 +69,7 @@ def test_numerics_quotes_the_seed_spread_tolerance_reads():
 
 def _dvc_view(tmp_path: Path, *command: str) -> list[str]:
     """The lines ``dvc COMMAND`` prints for the committed dvc.yaml, params.yaml and metrics."""
+    import os
     import subprocess
     import sys
 
@@ -87,7 +88,7 @@ def _dvc_view(tmp_path: Path, *command: str) -> list[str]:
     dvc = [sys.executable, "-m", "dvc"]
     subprocess.run([*dvc, "init", "--no-scm", "-q"], cwd=tmp_path, check=True)
     res = subprocess.run([*dvc, *command], cwd=tmp_path, capture_output=True, text=True,
-                         check=True, env={**__import__("os").environ, "COLUMNS": "1000"})
+                         check=True, env={**os.environ, "COLUMNS": "1000"})
     return res.stdout.rstrip("\n").split("\n")
 
 

@@ -192,21 +192,12 @@ def _decode_rgb(
 
 def read_image(path: str | Path, max_pixels: int | None = MAX_PIXELS) -> np.ndarray:
     """Read any image OpenCV decodes as ``(H, W, 3)`` uint8 RGB (grey, RGBA, 16 bit converted),
-    at full resolution (:meth:`PPHPredictor.read` decodes only what a crop needs).
+    at full resolution (:func:`decode_for` decodes only what a crop needs).
 
     Raises :class:`DataError` (one line naming the file) when missing, not decodable, or of
     more than ``max_pixels`` pixels by its header (checked before decoding; None: no limit).
     """
-    path = Path(path)
-    data = _read_bytes(path)
-    header = image_header(data)
-    if header is not None:
-        check_pixels(path, header.width, header.height, max_pixels)
-    raw = np.frombuffer(data, np.uint8)
-    img = _decode_rgb(raw, path, 1, header is not None and header.grey)
-    if header is None:  # a format Pillow does not read: checked once decoded
-        check_pixels(path, img.shape[1], img.shape[0], max_pixels)
-    return img
+    return decode_for(path, None, 1, max_pixels).pixels
 
 
 def _decode(raw: np.ndarray, flags: int) -> np.ndarray | None:
