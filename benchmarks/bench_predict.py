@@ -6,10 +6,9 @@ MP decoded): each runs through the real command line, ``python -m pph predict IM
 --category C --out DIR`` (figures on, as by default), in a fresh subprocess. Its peak resident
 memory is that child's own ``ru_maxrss`` (``os.wait4``), its time the wall clock around it.
 
-The reference is the code before the large-image work: the importable tree (``pipeline/``,
-``pph/``, ``stages/``) as committed at :data:`REFERENCE`, extracted with ``git archive`` to a
-temporary folder that comes first on the child's ``PYTHONPATH`` (so the old ``pph predict``
-runs whole, whatever today's modules are called).
+The reference is the code before the large-image work: the tree at :data:`REFERENCE`, a git
+worktree (:func:`benchmarks.settings.reference_checkout`) that comes first on the child's
+``PYTHONPATH`` (so the old ``pph predict`` runs whole, whatever today's modules are called).
 Every child runs under ``RLIMIT_AS`` = ``--cap-gb`` (6 GiB): an allocation past it fails in
 the child, which is reported as over the cap, never left to the kernel's OOM killer (the old
 code asked for 24 GB on the 20000 x 20000 PNG). One more row runs today's code on that PNG
@@ -25,25 +24,25 @@ and the refusal.
 from __future__ import annotations
 
 import argparse
-import io
+import contextlib
 import math
 import os
 import resource
 import subprocess
 import sys
-import tarfile
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from benchmarks.settings import ROOT, SkipBenchmark, bench_main
+from benchmarks.rehearsal import with_path
+from benchmarks.settings import ROOT, SkipBenchmark, bench_main, reference_checkout
 
 #: The commit whose ``pph predict`` is the reference: the last before the large-image work.
 REFERENCE = "ebed8f5"
-REFERENCE_TREE = ("pipeline", "pph", "stages")
 MEGAPIXELS = (1, 12, 48, 400)
 QUICK_MEGAPIXELS = (1, 12)
 GREY_PNG_SIDE = 20000
@@ -95,19 +94,14 @@ def _shapes(img: np.ndarray, rng: np.random.Generator, n: int = 40) -> None:
             cv2.rectangle(img, (x - r, y - r // 2), (x + r, y + r // 2), colour, -1)
 
 
-def reference_tree(dest: Path, rev: str = REFERENCE) -> Path:
-    """Extract :data:`REFERENCE_TREE` at ``rev`` into ``dest`` (``git archive``); ``dest``."""
-    res = subprocess.run(["git", "archive", "--format=tar", rev, *REFERENCE_TREE], cwd=ROOT,
-                         capture_output=True)
-    if res.returncode != 0:
-        why = res.stderr.decode(errors="replace").strip() or "no git checkout"
-        raise SkipBenchmark(
-            f"git archive {rev} failed ({why}); the reference needs the repository's history"
-        )
-    dest.mkdir(parents=True, exist_ok=True)
-    with tarfile.open(fileobj=io.BytesIO(res.stdout)) as tar:
-        tar.extractall(dest, filter="data")
-    return dest
+@contextlib.contextmanager
+def reference_code(dest: Path, rev: str = REFERENCE) -> Iterator[Path]:
+    """The whole tree at ``rev`` (:func:`benchmarks.settings.reference_checkout`, a git worktree)
+    for the duration; :class:`SkipBenchmark` without the repository's history."""
+    with reference_checkout(dest, rev) as tree:
+        if tree is None:
+            raise SkipBenchmark(f"no git checkout of {rev}: the reference needs the history")
+        yield tree
 
 
 def status_of(rc: int, stderr: str) -> str:
@@ -139,9 +133,7 @@ def measure(
     capped at ``cap_bytes`` of address space; its status, peak RSS (MB), wall seconds and last
     line."""
     cmd = [sys.executable, "-m", "pph", *argv]
-    env = dict(os.environ)
-    if tree is not None:
-        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(tree), env.get("PYTHONPATH")]))
+    env = with_path(os.environ, tree) if tree is not None else dict(os.environ)
 
     def cap() -> None:
         resource.setrlimit(resource.RLIMIT_AS, (cap_bytes, cap_bytes))
@@ -188,9 +180,9 @@ def run(
         )
     cap_bytes = int(cap_gb * (1 << 30))
     rows = []
-    with tempfile.TemporaryDirectory(prefix="bench-predict-") as tmp:
+    with (tempfile.TemporaryDirectory(prefix="bench-predict-") as tmp,
+          reference_code(Path(tmp) / "reference") as tree):
         tmp_dir = Path(tmp)
-        tree = reference_tree(tmp_dir / "reference")
         cases: list[tuple[str, Path, list[str]]] = []
         for mp in QUICK_MEGAPIXELS if quick else MEGAPIXELS:
             h, w = megapixel_shape(mp)

@@ -29,13 +29,13 @@ def test_statuses():
 
 def test_the_reference_is_the_whole_tree_before_the_large_image_work(tmp_path):
     try:
-        tree = bench.reference_tree(tmp_path / "ref")
+        with bench.reference_code(tmp_path / "ref") as tree:
+            old = (tree / "pipeline/predict.py").read_text()  # one module then, a package now
+            assert "def read_image" in old and "DecodedImage" not in old
+            assert "max_pixels" not in (tree / "pph/tools/predict.py").read_text()
     except bench.SkipBenchmark as exc:  # an unpacked release without history
         pytest.skip(str(exc))
-    assert sorted(p.name for p in tree.iterdir()) == sorted(bench.REFERENCE_TREE)
-    old = (tree / "pipeline/predict.py").read_text()  # one module then, a package now
-    assert "def read_image" in old and "DecodedImage" not in old
-    assert "max_pixels" not in (tree / "pph/tools/predict.py").read_text()
+    assert not (tmp_path / "ref").exists()  # the worktree is removed afterwards
 
 
 def test_synthetic_images_are_what_they_say(tmp_path):
@@ -47,13 +47,15 @@ def test_synthetic_images_are_what_they_say(tmp_path):
     assert grey.shape == (500, 500) and grey.dtype.name == "uint8"
 
 
-def test_measure_runs_both_codes_in_capped_children(tiny_pipeline, tmp_path):
+def test_measure_runs_both_codes_in_capped_children(tiny_pipeline, tmp_path, request):
     """Today's and the reference's ``pph predict`` on a small JPEG, each in its own child:
     both finish, with their own peak RSS."""
     try:
-        tree = bench.reference_tree(tmp_path / "ref")
+        reference = bench.reference_code(tmp_path / "ref")
+        tree = reference.__enter__()
     except bench.SkipBenchmark as exc:
         pytest.skip(str(exc))
+    request.addfinalizer(lambda: reference.__exit__(None, None, None))
     path = bench.synthetic_jpeg(tmp_path / "a.jpg", 120, 160)
     argv = ["predict", str(path), "--model", str(tiny_pipeline.root / "models/r0/model.pt"),
             "--category", "car", "--no-progress", "--no-figures"]
