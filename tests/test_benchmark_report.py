@@ -3,6 +3,7 @@ hand-made experiment results, and the direction-accuracy metric against a loop r
 run's report (pipeline.report.summary, .gallery): hand-made metrics, the tiny run's artifacts."""
 
 import json
+import os
 import subprocess
 from pathlib import Path
 
@@ -254,19 +255,21 @@ def test_direction_accuracy_matches_loop():
 def test_plan_commands_are_valid_experiments():
     """Every planned experiment has a unique name and a `dvc exp run` line whose overrides
     the config accepts (exp_command validates them against params.yaml)."""
-    from pph.tools.benchmark import ABLATION_FRACTION, REFERENCE, SELF_TRAINING, exp_command, plan
+    from pph.tools.bench_plan import exp_command, load_plan
 
-    specs = plan()
+    loaded = load_plan()
+    specs = loaded.experiments
     names = [s.name for s in specs]
-    assert len(names) == len(set(names)) and REFERENCE in names and SELF_TRAINING in names
+    assert len(names) == len(set(names))
+    assert loaded.reference in names and loaded.self_training in names
     fractions = sorted(s.labeled_fraction for s in specs if s.group == "fraction")
     assert fractions == [0.05, 0.1, 0.5, 1.0]
-    assert all(s.labeled_fraction == ABLATION_FRACTION for s in specs
+    assert all(s.labeled_fraction == loaded.ablation_fraction for s in specs
                if s.group in ("ablation", "seed"))
     # every recursion-training variant has a default run of its fraction to sit beside
     assert {s.labeled_fraction for s in specs if s.group == "training"} <= set(fractions)
     for s in specs:
-        argv = exp_command(s)
+        argv = exp_command(s, loaded)
         assert argv[:5] == ["dvc", "exp", "run", "-n", s.name]
         assert f"data.labeled_fraction={s.labeled_fraction!r}" in argv
         assert all(o in argv or f"++{o}" in argv for o in s.overrides)  # ++: a key added
@@ -299,33 +302,69 @@ def test_plane_choice_stats_matches_counting():
     assert d["plane_share"]["chair"] == [round(2 / 3, 4), 0.0, 0.0, round(1 / 3, 4)]
 
 
-def test_runs_are_read_from_experiment_refs(tmp_path, monkeypatch):
-    """`pph benchmark report` finds each experiment's metric files on its refs/exps ref
-    (newest per name) without touching the workspace."""
-    import subprocess
+def _dvc_repo(path):
+    """A Git repository with DVC initialised in ``path``; its ``git(*args, date=None)``
+    (``date``: the commit's date)."""
+    from dvc.repo import Repo
 
-    from pph.tools.bench_runs import experiment_refs, read_run
-
-    def git(*args):
-        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+    def git(*args, date=None):
+        env = {**os.environ, "GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t",
+               "GIT_COMMITTER_NAME": "t", "GIT_COMMITTER_EMAIL": "t@t"}
+        if date:
+            env |= {"GIT_AUTHOR_DATE": date, "GIT_COMMITTER_DATE": date}
+        return subprocess.run(["git", *args], cwd=path, check=True, capture_output=True,
+                              text=True, env=env).stdout.strip()
 
     git("init", "-q")
-    git("config", "user.email", "t@t")
-    git("config", "user.name", "t")
-    (tmp_path / "reports" / "r0").mkdir(parents=True)
-    # today's layout: the headline metrics.json and the full tree beside it, which is read
-    (tmp_path / "reports" / "r0" / "per_category.json").write_text(json.dumps(_metrics(16.0, 12.0)))
-    (tmp_path / "reports" / "r0" / "metrics.json").write_text(json.dumps(
-        {"test": {"mpjpe": 99.0}, "unlabeled": {"mpjpe": 99.0}}))
+    Repo.init(str(path)).close()
+    return git
+
+
+def _exp(git, name, baseline, date=None):
+    """Commit the tree as experiment ``name`` of commit ``baseline``, the way DVC keeps one
+    (refs/exps/<baseline[:2]>/<baseline[2:]>/<name>), and move HEAD back to ``baseline``."""
     git("add", "-A")
-    git("commit", "-qm", "exp")
-    git("update-ref", "refs/exps/ab/cdef/bench-f10", "HEAD")
+    git("commit", "-q", "--allow-empty", "-m", name, date=date)
+    ref = f"refs/exps/{baseline[:2]}/{baseline[2:]}/{name}"
+    git("update-ref", ref, "HEAD")
+    git("reset", "-q", "--soft", baseline)
+    return ref
+
+
+def test_runs_are_read_from_experiment_refs(tmp_path, monkeypatch):
+    """`pph benchmark report` lists the experiments of every baseline through DVC (the newest
+    run of each name) and reads each one's metric files at its revision (dvc.api's
+    DVCFileSystem), without touching the workspace."""
+    from pph.tools.bench_runs import Experiment, experiment_refs, read_run
+
+    monkeypatch.setenv("DVC_NO_ANALYTICS", "1")
+    git = _dvc_repo(tmp_path)
+    (tmp_path / "params.yaml").write_text("a: 1\n")
+    git("add", "-A")
+    git("commit", "-qm", "baseline")
+    first = git("rev-parse", "HEAD")
+    r0 = tmp_path / "reports" / "r0"
+    r0.mkdir(parents=True)
+    # today's layout: the headline metrics.json and the full tree beside it, which is read
+    (r0 / "per_category.json").write_text(json.dumps(_metrics(16.0, 12.0)))
+    (r0 / "metrics.json").write_text(json.dumps({"test": {"mpjpe": 99.0},
+                                                 "unlabeled": {"mpjpe": 99.0}}))
+    newest = _exp(git, "bench-f10", first, date="2030-01-02T00:00:00")
+    (r0 / "per_category.json").write_text(json.dumps(_metrics(17.0, 12.0)))
+    git("commit", "-qam", "next baseline")
+    older = _exp(git, "bench-f10", git("rev-parse", "HEAD"), date="2030-01-01T00:00:00")
+    other = _exp(git, "bench-f05", first)
     monkeypatch.chdir(tmp_path)
     refs = experiment_refs()
-    assert refs == {"bench-f10": "refs/exps/ab/cdef/bench-f10"}
-    run = read_run(refs["bench-f10"])
+    assert refs == {"bench-f10": Experiment(newest, git("rev-parse", newest)),
+                    "bench-f05": Experiment(other, git("rev-parse", other))}
+    assert older != newest
+    run = read_run(refs["bench-f10"].ref)
     assert list(run) == ["r0"] and run["r0"]["metrics"]["test"]["mpjpe"]["mean"] == 16.0
     assert "filter" not in run["r0"]
+    assert read_run(older)["r0"]["metrics"]["test"]["mpjpe"]["mean"] == 17.0
+    assert read_run(newest, ("r1",)) == {}
+    assert (r0 / "per_category.json").read_text() == json.dumps(_metrics(17.0, 12.0))
 
 
 def test_search_choices_come_from_the_previous_report_when_the_cache_lacks_the_targets(
@@ -336,7 +375,7 @@ def test_search_choices_come_from_the_previous_report_when_the_cache_lacks_the_t
     without one leaves out only the recursions it cannot read, with a warning."""
     import dvc.api
 
-    from pph.tools.benchmark import search_diagnostics
+    from pph.tools.bench_runs import search_diagnostics
 
     def missing(path, rev=None, mode="r"):
         raise FileNotFoundError(path)
@@ -350,7 +389,8 @@ def test_search_choices_come_from_the_previous_report_when_the_cache_lacks_the_t
 
 def test_partial_runs_read_only_their_recursions():
     """The 100 % run reproduces evaluate_r0 only; its ref's older reports/r1.. are ignored."""
-    from pph.tools.benchmark import RECURSIONS, plan, recursions_of
+    from pph.tools.bench_plan import plan
+    from pph.tools.bench_runs import RECURSIONS, recursions_of
 
     specs = {s.name: s for s in plan()}
     assert recursions_of(specs["bench-f100"]) == ("r0",)
@@ -371,14 +411,8 @@ def test_added_recursions_are_read_and_planned(tmp_path):
 
     from pph.config import _flatten as flatten_params
     from pph.config import load_config
-    from pph.tools.benchmark import (
-        RECURSIONS,
-        exp_command,
-        head_params,
-        plan,
-        recursions_of,
-        settings_mismatch,
-    )
+    from pph.tools.bench_plan import exp_command, plan
+    from pph.tools.bench_runs import RECURSIONS, head_params, recursions_of, settings_mismatch
 
     spec = {s.name: s for s in plan()}["bench-r5"]
     assert recursions_of(spec) == (*RECURSIONS, "r4", "r5")
@@ -519,23 +553,24 @@ def test_a_run_made_with_other_settings_than_the_plan_is_found(tmp_path, monkeyp
     and says which."""
     import copy
     import shutil
-    import subprocess
 
     import yaml
 
-    from pph.tools import benchmark
+    from pph.tools import bench_runs
+    from pph.tools.bench_plan import exp_settings, load_plan
     from pph.tools.bench_runs import ref_params
-    from pph.tools.benchmark import exp_settings, plan
-    from pph.tools.benchmark import settings_mismatch as mismatch
+    from pph.tools.bench_runs import settings_mismatch as mismatch
+
+    loaded = load_plan()
 
     def settings_mismatch(ref, spec):
-        return mismatch(ref_params(ref), spec)
+        return mismatch(ref_params(ref), spec, loaded=loaded)
 
-    spec = next(s for s in plan() if s.name == "bench-no-search")
+    spec = next(s for s in loaded.experiments if s.name == "bench-no-search")
     with open(committed_params()) as fh:
         params = yaml.safe_load(fh)
     head = copy.deepcopy(params)
-    for setting in exp_settings(spec):
+    for setting in exp_settings(spec, loaded):
         key, value = setting.split("=", 1)
         *path, last = key.split(".")
         node = params
@@ -543,8 +578,8 @@ def test_a_run_made_with_other_settings_than_the_plan_is_found(tmp_path, monkeyp
             node = node[part]
         node[last] = yaml.safe_load(value)
 
-    def git(*args):
-        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+    monkeypatch.setenv("DVC_NO_ANALYTICS", "1")
+    git = _dvc_repo(tmp_path)
 
     def commit(name, tree):
         (tmp_path / "params.yaml").write_text(yaml.safe_dump(tree))
@@ -552,9 +587,6 @@ def test_a_run_made_with_other_settings_than_the_plan_is_found(tmp_path, monkeyp
         git("commit", "-qm", name)
         git("update-ref", f"refs/exps/x/{name}", "HEAD")
 
-    git("init", "-q")
-    git("config", "user.email", "t@t")
-    git("config", "user.name", "t")
     commit("now", params)
     before = copy.deepcopy(params)
     before["train"]["recursion_epochs"] = 3
@@ -568,7 +600,7 @@ def test_a_run_made_with_other_settings_than_the_plan_is_found(tmp_path, monkeyp
     shutil.copytree("profiles", tmp_path / "profiles")  # the plan reads them from the cwd
     monkeypatch.chdir(tmp_path)
     assert settings_mismatch("refs/exps/x/now", spec) == []
-    planned = dict(s.split("=", 1) for s in exp_settings(spec))["train.recursion_epochs"]
+    planned = dict(s.split("=", 1) for s in exp_settings(spec, loaded))["train.recursion_epochs"]
     assert settings_mismatch("refs/exps/x/before", spec) == [
         f"train.recursion_epochs=3 (plan: {planned})"]
     balance = params["train"]["balance_unlabeled_seg"]
@@ -576,12 +608,16 @@ def test_a_run_made_with_other_settings_than_the_plan_is_found(tmp_path, monkeyp
     others = ["train.retired_key=1 (plan: no such key)",
               f"evaluate.batch_size={batch + 1} (plan: {batch})"]
     # a key the run lacks matches only the value that reproduces the code before the key
-    monkeypatch.setattr(benchmark, "ADDED_KEYS", {"train.balance_unlabeled_seg": not balance})
+    monkeypatch.setattr(bench_runs, "ADDED_KEYS", {"train.balance_unlabeled_seg": not balance})
     assert sorted(settings_mismatch("refs/exps/x/older", spec)) == sorted([
         f"train.balance_unlabeled_seg=missing (plan: {balance!r})", *others])
-    monkeypatch.setattr(benchmark, "ADDED_KEYS", {"train.balance_unlabeled_seg": balance})
+    monkeypatch.setattr(bench_runs, "ADDED_KEYS", {"train.balance_unlabeled_seg": balance})
     assert sorted(settings_mismatch("refs/exps/x/older", spec)) == sorted(others)
-    assert settings_mismatch("refs/exps/x/missing", spec) == ["params.yaml (not in the run)"]
+    (tmp_path / "params.yaml").unlink()
+    git("commit", "-qam", "no params")
+    git("update-ref", "refs/exps/x/none", "HEAD")
+    assert ref_params("refs/exps/x/none") is None
+    assert mismatch(None, spec, loaded=loaded) == ["params.yaml (not in the run)"]
 
 
 def test_runs_come_from_their_ref_else_their_committed_record(tmp_path, monkeypatch):
@@ -589,63 +625,65 @@ def test_runs_come_from_their_ref_else_their_committed_record(tmp_path, monkeypa
     (reports/benchmark/runs/NAME.json); a ref run with the plan's params replaces it; a record
     run with other params is left out as stale; a broken record is one clear error."""
     import shutil
-    import subprocess
 
     import yaml
 
     from pipeline.errors import UserError
     from pph.config import _flatten
-    from pph.tools.bench_runs import read_record, record_json, record_path
-    from pph.tools.benchmark import collect_runs, plan, planned_params
-
-    def git(*args):
-        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+    from pph.tools.bench_plan import load_plan
+    from pph.tools.bench_runs import (
+        collect_runs,
+        planned_params,
+        read_record,
+        record_json,
+        record_path,
+    )
 
     with open(committed_params()) as fh:
         head = yaml.safe_load(fh)
+    loaded = load_plan()  # the shipped plan, read before leaving the repository
     shutil.copytree("profiles", tmp_path / "profiles")
-    git("init", "-q")
-    git("config", "user.email", "t@t")
-    git("config", "user.name", "t")
+    monkeypatch.setenv("DVC_NO_ANALYTICS", "1")
+    git = _dvc_repo(tmp_path)
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(head))
     git("add", "-A")
     git("commit", "-qm", "head")
     monkeypatch.chdir(tmp_path)
-    specs = [s for s in plan() if s.name in ("bench-f10", "bench-no-search")]
+    specs = [s for s in loaded.experiments if s.name in ("bench-f10", "bench-no-search")]
     runs_dir = tmp_path / "runs"
     runs_dir.mkdir()
     kept = {"name": "bench-no-search", "ref": "refs/exps/gone/bench-no-search",
             "commit": "c0ffee", "source": "migrated",
-            "params": planned_params(specs[1], head),
+            "params": planned_params(specs[1], head, loaded),
             "digest": curves(_run([16.0, 16.1], [12.0, 12.1]))}
     record_path("bench-no-search", runs_dir).write_text(record_json(kept))
-    old = dict(kept, name="bench-f10", params={**planned_params(specs[0], head),
+    old = dict(kept, name="bench-f10", params={**planned_params(specs[0], head, loaded),
                                                 "search.n_rounds": 3})
     record_path("bench-f10", runs_dir).write_text(record_json(old))
 
-    records, stale = collect_runs(specs, head, runs_dir)
+    records, stale = collect_runs(specs, head, runs_dir, loaded)
     assert list(records) == ["bench-no-search"] and records["bench-no-search"] == kept
     assert stale == {"bench-f10": [f"search.n_rounds=3 (plan: {head['search']['n_rounds']})"]}
 
     # a run of the plan's params on a ref replaces the stale record, with its metric files
     params = yaml.safe_load(yaml.safe_dump(head))
-    for key, value in planned_params(specs[0], head).items():
+    for key, value in planned_params(specs[0], head, loaded).items():
         *path, last = key.split(".")
         node = params
         for part in path:
             node = node[part]
         node[last] = value
-    assert dict(_flatten(params)) == planned_params(specs[0], head)
+    assert dict(_flatten(params)) == planned_params(specs[0], head, loaded)
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
     for r, m in (("r0", 16.0), ("r1", 14.5)):
         (tmp_path / "reports" / r).mkdir(parents=True)
         # a run from before the headline/detail split: its full tree is in metrics.json
         (tmp_path / "reports" / r / "metrics.json").write_text(json.dumps(_metrics(m, 12.0)))
-    git("add", "-A")
-    git("commit", "-qm", "exp")
-    git("update-ref", "refs/exps/ab/cd/bench-f10", "HEAD")
-    records, stale = collect_runs(specs, head, runs_dir)
+    ref = _exp(git, "bench-f10", git("rev-parse", "HEAD"))
+    records, stale = collect_runs(specs, head, runs_dir, loaded)
     assert stale == {} and records["bench-f10"]["source"] == "ref"
+    assert (records["bench-f10"]["ref"], records["bench-f10"]["commit"]) == (
+        ref, git("rev-parse", ref))
     assert records["bench-f10"]["digest"]["test"]["mpjpe"] == [16.0, 14.5]
     assert list(records["bench-f10"]["stage_files"]) == ["r0", "r1"]
 

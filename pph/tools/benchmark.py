@@ -1,7 +1,7 @@
 """``pph benchmark``: the semi-supervised benchmark as DVC experiments, and its report.
 
     pph benchmark plan                 # the experiments and their `dvc exp run` lines
-    pph benchmark run                  # run them one after another (hours on 2 cores)
+    pph benchmark run                  # queue them in DVC and run them (hours on 2 cores)
     pph benchmark run --only bench-f10 --only bench-no-search
     pph benchmark curve f100 --fraction 1.0   # a labeled-only learning curve (validation split)
     pph benchmark curve p3d-f10 --profile pascal3d --fraction 0.1 --epochs 15,30,60,120
@@ -9,218 +9,80 @@
     pph benchmark report               # reports/benchmark.md, .json and figures (timings: the
                                        # committed reports/bench records; --local-timings)
 
-Every experiment is ``dvc exp run -n NAME -S <profiles/benchmark.yaml> -S <its own keys>``
+The plan is data: ``reports/benchmark/plan.yaml`` (:mod:`pph.tools.bench_plan` reads and checks
+it). Every experiment is ``dvc exp run -n NAME -S <profiles/benchmark.yaml> -S <its own keys>``
 from the committed HEAD, so each is a named DVC experiment (``dvc exp show``, ``dvc exp
-diff bench-f10 bench-no-search``); ``run`` restores ``params.yaml`` after each so settings never
-leak from one to the next. Stages whose inputs are unchanged come from DVC's run cache (the
-ablations at 10 % reuse bench-f10's recursion 0). ``dvc exp run --queue`` with the lines that
-``plan`` prints works too (then ``dvc queue start``). ``report`` reads each experiment's
-metric files from its Git ref (``refs/exps/...``, the newest run of each name) and keeps them
-in a committed record per experiment (``reports/benchmark/runs/NAME.json``,
-:mod:`pph.tools.bench_runs`), from which a clone without the refs renders the same report; it
-needs no workspace state and runs in seconds.
+diff bench-f10 bench-no-search``). ``run`` queues them in DVC's experiment queue and starts one
+worker (:mod:`pph.tools.bench_queue`), so ``params.yaml`` is never edited in the workspace and a
+stopped sweep goes on with ``dvc queue start``. Stages whose inputs are unchanged come from
+DVC's run cache (the ablations at 10 % reuse bench-f10's recursion 0). ``report`` reads each
+experiment's metric files through DVC (the newest run of each name) and keeps them in a
+committed record per experiment (``reports/benchmark/runs/NAME.json``,
+:mod:`pph.tools.bench_runs`), from which a clone without the experiments renders the same
+report; it needs no workspace state and runs in seconds.
 """
 
 from __future__ import annotations
 
 import json
 import subprocess
-import time
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 
 from pipeline.errors import UserError
 from pipeline.report.curves import curves_markdown, plot_learning_curves
-from pipeline.report.search_choices import diagnostics_markdown, plane_choice_stats
-from pipeline.report.seeds import LEVER_SEED, SELF_TRAINING_SEED
-from pipeline.report.study import RunSpec, summarise
+from pipeline.report.search_choices import diagnostics_markdown
+from pipeline.report.study import summarise
 from pipeline.report.study_figures import plot_test_curves, plot_unlabeled_curves
 from pipeline.report.study_markdown import DETAIL, render_detail, render_markdown
 from pipeline.report.throughput import throughput_markdown
 from pipeline.runtime.atomic import write_bytes, write_text
-from pph.config import _flatten as flatten_params  # dotted leaves, lists as values
-from pph.config import load_config, parse_override, profile_overrides, read_yaml
+from pph.config import load_config, profile_overrides
 from pph.options import user_errors
+from pph.tools.bench_plan import (
+    exp_command,
+    exp_settings,
+    load_plan,
+    plan,
+    r0_budget_note,
+    select,
+)
+from pph.tools.bench_queue import TIMINGS, QueueError, run_plan
 from pph.tools.bench_runs import (
-    RECURSIONS,
     RUNS,
-    experiment_refs,
-    git,
-    read_record,
-    record_from_ref,
+    collect_runs,
+    head_params,
     record_json,
     record_path,
-    yaml_at,
+    search_diagnostics,
 )
 from pph.tools.profile import hydra_value
 
 app = typer.Typer(help="Semi-supervised benchmark: DVC experiments and their report.",
                   no_args_is_help=True)
 
-PROFILE = "benchmark"
-ABLATION_FRACTION = 0.1
-REFERENCE = "bench-f10"
-SELF_TRAINING = "bench-no-search"
-TIMINGS = Path("reports/benchmark/timings.json")
+PROFILE = "benchmark"  # `curve`'s default profile: the plan's (reports/benchmark/plan.yaml)
 BENCH_JSON = Path("reports/bench")  # make bench: train.json, recursion.json
 CURVES = Path("reports/benchmark/curves")
 CONVERGED = 0.05  # the budget: doubling it changes the 100 % model's 2D L2 by less than this
-# Recursion 0's budget below 100 % labels, in epochs (of the profile's steps_per_epoch): the
-# budget of lowest validation 2D L2 on that fraction's learning curve (`pph benchmark curve`,
-# reports/benchmark/curves/). The 100 % model and every recursion train for the profile's
-# train.epochs / recursion_epochs, the budget whose doubling changes the 100 % model's
-# validation 2D L2 by less than CONVERGED.
-R0_EPOCHS: dict[float, int] = {0.05: 40, 0.1: 20, 0.5: 80}
 
 
-def _profile_setting(key: str) -> Any:
-    return dict(profile_overrides(PROFILE))[key]
-
-
-def _finetune() -> tuple[str, ...]:
-    """The previous default of the recursions, run beside the default at 5, 10 and 50 %
-    labels: fine-tune the previous model for a quarter of the budget at lr 1e-4."""
-    epochs = _profile_setting("train.recursion_epochs") // 4
-    return ("train.fresh_start_each_recursion=false", f"train.recursion_epochs={epochs}",
-            "train.recursion_lr=0.0001")
-
-
-def _online() -> tuple[str, ...]:
-    """The paper's online search, from the middle of each recursion's training (a fresh start
-    searches around noise at first: reports/benchmark_notes.md)."""
-    return ("search.online=true",
-            f"search.online_start_epoch={_profile_setting('train.recursion_epochs') // 2}")
-
-
-def _seeded(seed: int) -> tuple[str, ...]:
-    return tuple(f"{k}.seed={seed}" for k in ("data", "train", "infer", "search"))
-
-
-def _more_recursions(last: int) -> tuple[str, ...]:
-    """Recursions after params.yaml's ``r1..r3``: ``r4`` .. ``r<last>``, each after the one
-    before (keys params.yaml lacks: :func:`exp_command` passes them as Hydra additions)."""
-    return tuple(f"recursions.r{k}.prev=r{k - 1}" for k in range(len(RECURSIONS), last + 1))
-
-
-def _lever_seeds(name: str, label: str, keys: tuple[str, ...]) -> list[RunSpec]:
-    """The ablation ``name`` (settings ``keys``) again at seeds 1 and 2, paired with the full
-    method's seeds in its "Across seeds" table."""
-    return [RunSpec(f"{name}-seed{k}", LEVER_SEED, f"{label}, seed {k}", ABLATION_FRACTION,
-                    seed=k, overrides=(*keys, *_seeded(k)), repeats=name) for k in (1, 2)]
-
-
-def plan() -> list[RunSpec]:
-    """The benchmark's experiments, in the order ``run`` takes them (most needed first)."""
-    f = ABLATION_FRACTION
-    finetune = _finetune()
-    finetune_label = (f"recursions fine-tune the previous model ({finetune[1].split('=')[1]} "
-                      "epochs, lr 1e-4)")
-    unbalanced = "unbalanced segmentation loss on pseudo-labels (the previous default)"
-    unbalanced_keys = ("train.balance_unlabeled_seg=false",)
-    five = "five recursions (r4, r5 added: the paper's convergence check)"
-    return [
-        RunSpec("bench-f10", "fraction", "full method", f),
-        RunSpec("bench-f100", "fraction", "100 % labels", 1.0, targets=("evaluate_r0",)),
-        RunSpec("bench-no-search", "ablation", "no search (plain self-training)", f,
-                overrides=("search.enabled=false",)),
-        RunSpec("bench-seed1", "seed", "full method, seed 1", f, seed=1, overrides=_seeded(1)),
-        RunSpec("bench-no-search-seed1", SELF_TRAINING_SEED, "plain self-training, seed 1", f,
-                seed=1, overrides=("search.enabled=false", *_seeded(1))),
-        RunSpec("bench-seed2", "seed", "full method, seed 2", f, seed=2, overrides=_seeded(2)),
-        RunSpec("bench-no-search-seed2", SELF_TRAINING_SEED, "plain self-training, seed 2", f,
-                seed=2, overrides=("search.enabled=false", *_seeded(2))),
-        RunSpec("bench-no-seg-balance", "ablation", unbalanced, f, overrides=unbalanced_keys),
-        *_lever_seeds("bench-no-seg-balance", unbalanced, unbalanced_keys),
-        RunSpec("bench-online", "ablation", "online search (paper), from mid-training", f,
-                overrides=_online()),
-        RunSpec("bench-no-agreement", "ablation", "no plane agreement", f,
-                overrides=("filter.use_agreement=false",)),
-        *_lever_seeds("bench-no-agreement", "no plane agreement",
-                      ("filter.use_agreement=false",)),
-        RunSpec("bench-alpha-decay", "ablation",
-                "Welch level x 0.2 per recursion (0.05, 0.01, 0.002)", f,
-                overrides=("infer.alpha_decay=0.2",)),
-        RunSpec("bench-f05", "fraction", "full method", 0.05),
-        RunSpec("bench-f50", "fraction", "full method", 0.5),
-        RunSpec("bench-single-step", "ablation", "search as one step, sigma 0.01 (paper)", f,
-                overrides=("search.n_rounds=1", "search.sigma=0.01")),
-        RunSpec("bench-no-mc", "ablation", "no MC-dropout certainty", f,
-                overrides=("filter.use_mc=false",)),
-        RunSpec("bench-no-visibility", "ablation", "no visibility reasoning", f,
-                overrides=("filter.use_visibility=false",)),
-        RunSpec("bench-no-coordconv", "ablation", "no CoordConv", f,
-                overrides=("model.coordconv=false",)),
-        RunSpec("bench-finetune", "training", finetune_label, f, overrides=finetune),
-        RunSpec("bench-finetune-f05", "training", finetune_label, 0.05, overrides=finetune),
-        RunSpec("bench-finetune-f50", "training", finetune_label, 0.5, overrides=finetune),
-        *_lever_seeds("bench-no-visibility", "no visibility reasoning",
-                      ("filter.use_visibility=false",)),
-        RunSpec("bench-r5", "ablation", five, f, overrides=_more_recursions(5)),
-        *_lever_seeds("bench-r5", five, _more_recursions(5)),
-        RunSpec("bench-oracle-search", "ablation", "ground-truth segmentation for the search "
-                "only (a ceiling, not the method)", f, overrides=("filter.oracle_labels=search",)),
-        RunSpec("bench-oracle-labels", "ablation", "ground-truth segmentation for the search "
-                "and the segmentation branch (a ceiling, not the method)", f,
-                overrides=("filter.oracle_labels=all",)),
-    ]
-
-
-def exp_settings(spec: RunSpec) -> list[str]:
-    """The ``key=value`` overrides of one experiment, each key once: the profile's keys, the
-    labeled fraction and recursion 0's budget for it (:data:`R0_EPOCHS`), its own keys (a later
-    one replaces an earlier one of the same key)."""
-    sets = {k: hydra_value(v) for k, v in profile_overrides(PROFILE)}
-    sets["data.labeled_fraction"] = repr(spec.labeled_fraction)
-    if spec.labeled_fraction in R0_EPOCHS:
-        sets["train.epochs"] = str(R0_EPOCHS[spec.labeled_fraction])
-    for override in spec.overrides:
-        key, value = override.split("=", 1)
-        sets[key] = value
-    return [f"{k}={v}" for k, v in sets.items()]
-
-
-def exp_command(spec: RunSpec) -> list[str]:
-    """``dvc exp run`` argv of one experiment (:func:`exp_settings`)."""
-    sets = exp_settings(spec)
-    load_config("params.yaml", sets)  # a typo stops here, before DVC edits params.yaml
-    present = {key for key, _ in flatten_params(read_yaml(Path("params.yaml")))}
-    argv = ["dvc", "exp", "run", "-n", spec.name]
-    for s in sets:
-        # a key params.yaml lacks (an added recursion) is a Hydra addition; ``++`` also sets
-        # it where DVC left a previous experiment's params.yaml with it
-        argv += ["-S", s if s.split("=", 1)[0] in present else f"++{s}"]
-    return argv + list(spec.targets)
-
-
-def _select(only: list[str] | None) -> list[RunSpec]:
-    specs = plan()
-    if not only:
-        return specs
-    known = {s.name for s in specs}
-    bad = [n for n in only if n not in known]
-    if bad:
-        raise UserError(f"benchmark: unknown experiment {', '.join(bad)} (known: "
-                        f"{', '.join(sorted(known))})")
-    return [s for s in specs if s.name in only]
+def git(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+    return subprocess.run(["git", *args], capture_output=True, text=True, check=check)
 
 
 @app.command("plan")
+@user_errors
 def plan_command() -> None:
     """Print the experiments and the `dvc exp run` line of each."""
-    for spec in plan():
+    loaded = load_plan()
+    for spec in loaded.experiments:
         share = "" if "% labels" in spec.label else f", {spec.labeled_fraction:.0%} labels"
-        typer.echo(f"# {spec.name}: {spec.label}{share}" + r0_budget_note(spec.labeled_fraction))
-        typer.echo(" ".join(exp_command(spec)))
-
-
-def r0_budget_note(fraction: float) -> str:
-    """Where recursion 0's budget at ``fraction`` comes from, for the plan's listing."""
-    if fraction >= 1.0 or fraction in R0_EPOCHS:
-        return ""
-    return (f" (recursion 0 at the profile's budget: no learning curve at {fraction:.0%} yet, "
-            f"`pph benchmark curve f{round(100 * fraction):02d} --fraction {fraction}`)")
+        typer.echo(f"# {spec.name}: {spec.label}{share}"
+                   + r0_budget_note(spec.labeled_fraction, loaded))
+        typer.echo(" ".join(exp_command(spec, loaded)))
 
 
 @app.command("run")
@@ -228,36 +90,31 @@ def run_command(
     only: Annotated[list[str] | None, typer.Option(help="run just these experiments")] = None,
     dry_run: Annotated[bool, typer.Option(help="print the commands only")] = False,
 ) -> None:
-    """Run the experiments one after another as named DVC experiments."""
+    """Queue the experiments in DVC's experiment queue, start one worker and wait for them
+    (each one's log as it runs; wall times in reports/benchmark/timings.json)."""
     try:
-        specs = _select(only)
-        commands = [(s, exp_command(s)) for s in specs]
+        loaded = load_plan()
+        commands = [(s.name, exp_command(s, loaded)) for s in select(loaded, only)]
     except UserError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
-    if git("diff", "HEAD", "--stat", "--", "params.yaml").stdout.strip():
+    if not dry_run and git("diff", "HEAD", "--stat", "--", "params.yaml").stdout.strip():
         typer.echo("error: params.yaml: uncommitted changes; commit or restore it first "
-                   "(experiments start from HEAD and run restores params.yaml after each)",
-                   err=True)
+                   "(the queue takes the workspace as it is: every experiment would carry "
+                   "them)", err=True)
         raise typer.Exit(2)
-    timings = _read_json(TIMINGS) or {}
-    for i, (spec, argv) in enumerate(commands, 1):
-        typer.echo(f"[{i}/{len(commands)}] {spec.name}: " + " ".join(argv), err=True)
-        if dry_run:
-            continue
-        start = time.monotonic()
-        try:
-            proc = subprocess.run(argv)
-        finally:
-            # from HEAD, not the index: DVC stages the experiment's params.yaml
-            git("checkout", "HEAD", "--", "params.yaml", check=False)
-        if proc.returncode:
-            typer.echo(f"error: experiment {spec.name} failed (exit {proc.returncode})", err=True)
-            raise typer.Exit(proc.returncode)
-        timings[spec.name] = round(time.monotonic() - start, 1)
-        TIMINGS.parent.mkdir(parents=True, exist_ok=True)
-        write_text(TIMINGS, json.dumps(timings, indent=2, sort_keys=True) + "\n")
-        typer.echo(f"{spec.name}: {timings[spec.name]:.0f} s", err=True)
+    try:
+        code = run_plan(commands, lambda line: typer.echo(line, err=True), dry_run=dry_run)
+    except QueueError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(exc.code) from None
+    except KeyboardInterrupt:
+        typer.echo("stopped following; DVC's queue goes on (`dvc queue status`, `dvc queue "
+                   "logs NAME`; `dvc queue stop` to stop it after the running experiment, "
+                   "`dvc queue kill NAME` at once)", err=True)
+        raise typer.Exit(130) from None
+    if code:
+        raise typer.Exit(code)
 
 
 def _budgets(text: str, option: str = "--steps") -> list[int]:
@@ -393,139 +250,6 @@ def read_curves(directory: Path) -> list[dict]:
     return records
 
 
-# Keys added to params.yaml after runs were made, each with the value that does what the code
-# did before the key existed: a run whose params.yaml lacks the key is the run with that value
-# (:func:`settings_mismatch`). Kept here, not in pph/config.py, which every stage depends on.
-ADDED_KEYS: dict[str, Any] = {
-    "train.balance_unlabeled_seg": False,
-    "infer.alpha_decay": 1.0,
-    "filter.oracle_labels": "none",
-}
-_MISSING = object()
-
-
-def head_params() -> dict:
-    """HEAD's ``params.yaml``, which every run of the plan starts from."""
-    head = yaml_at("HEAD", "params.yaml")
-    if head is None:
-        raise UserError("params.yaml: not in HEAD; the plan's runs start from HEAD")
-    return head
-
-
-def planned_params(spec: RunSpec, base: dict) -> dict[str, Any]:
-    """Every leaf of ``base`` (HEAD's ``params.yaml``) with :func:`exp_settings` applied: the
-    params the plan's run of ``spec`` has."""
-    params = dict(flatten_params(base))
-    params.update(parse_override(setting) for setting in exp_settings(spec))
-    return params
-
-
-def settings_mismatch(found: dict[str, Any] | None, spec: RunSpec,
-                      head: dict | None = None) -> list[str]:
-    """The params in which a run (``found``: its ``params.yaml`` as dotted leaves, None when it
-    has none) differs from the plan's run of ``spec`` (HEAD's ``params.yaml`` with
-    :func:`exp_settings`), as ``key=found (plan: expected)``: a run made before the plan or a
-    default changed, or before a key existed (unless the plan wants the value that
-    :data:`ADDED_KEYS` says the code before it had); empty when the run is the plan's.
-    ``head``: HEAD's params (:func:`head_params`), read when not given."""
-    if found is None:
-        return ["params.yaml (not in the run)"]
-    expected = planned_params(spec, head_params() if head is None else head)
-    out = []
-    for key in [*expected, *(k for k in found if k not in expected)]:
-        want, got = expected.get(key, _MISSING), found.get(key, _MISSING)
-        if got is _MISSING and key in ADDED_KEYS and want == ADDED_KEYS[key]:
-            continue  # made before the key existed, with the code that the value reproduces
-        if want != got:
-            shown = "missing" if got is _MISSING else repr(got)
-            out.append(f"{key}={shown} (plan: "
-                       f"{'no such key' if want is _MISSING else repr(want)})")
-    return out
-
-
-def collect_runs(specs: list[RunSpec], head: dict, directory: Path = RUNS
-                 ) -> tuple[dict[str, dict], dict[str, list[str]]]:
-    """Each planned experiment's record (:mod:`pph.tools.bench_runs`): from its newest ref
-    under ``refs/exps`` when there is one and it was run with the plan's params, else from its
-    committed record in ``directory`` when that one was; and, for the experiments that have
-    only other runs, what differs (``stale``: the newest run's :func:`settings_mismatch`)."""
-    refs = experiment_refs()
-    records, stale = {}, {}
-    for spec in specs:
-        committed = read_record(spec.name, directory)
-        candidates = []
-        if spec.name in refs:
-            fresh = record_from_ref(spec.name, refs[spec.name], recursions_of(spec))
-            if fresh is not None and committed and committed["commit"] == fresh["commit"] \
-                    and "search_diagnostics" in committed:
-                # the table read once from the DVC cache that held the experiment's targets
-                fresh["search_diagnostics"] = committed["search_diagnostics"]
-            candidates.append(fresh)
-        candidates = [c for c in (*candidates, committed) if c is not None]
-        for record in candidates:
-            if not settings_mismatch(record["params"], spec, head):
-                records[spec.name] = record
-                break
-        else:
-            if candidates:
-                newest = candidates[0]
-                stale[spec.name] = settings_mismatch(newest["params"], spec, head)
-                typer.echo(f"warning: {spec.name}: {newest['ref']} was run with other "
-                           f"settings ({', '.join(stale[spec.name])}); left out, rerun it",
-                           err=True)
-    return records, stale
-
-
-def recursions_of(spec: RunSpec) -> tuple[str, ...]:
-    """The recursions an experiment reproduces: all (with those its overrides add to
-    params.yaml's: :func:`_more_recursions`), or those its ``targets`` name (a run of
-    ``evaluate_r0`` only still carries the workspace's older ``reports/r1..`` files, which are
-    not its results)."""
-    added = (key.split(".")[1] for key, _ in map(parse_override, spec.overrides)
-             if key.startswith("recursions."))
-    every = RECURSIONS + tuple(r for r in added if r not in RECURSIONS)
-    if not spec.targets:
-        return every
-    return tuple(r for r in every if any(t.endswith((f"_{r}", f"@{r}")) for t in spec.targets))
-
-
-def search_diagnostics(
-    ref: str, hulls_name: str = "synthetic", known: dict[str, dict] | None = None
-) -> dict[str, dict]:
-    """:func:`plane_choice_stats` of each recursion's ``targets`` artifact of an experiment,
-    read from the DVC cache at that experiment's revision.
-
-    ``known``: the statistics a previous report computed for the same ``ref`` (its
-    ``benchmark.json``); a recursion whose artifact this cache lacks takes them from there (an
-    experiment's outputs stay in the cache of the machine that ran it: ``dvc push`` sends the
-    workspace's only), so a clone with the experiment refs renders the committed table."""
-    import io
-
-    import dvc.api
-    import pyarrow.parquet as pq
-
-    from pipeline.hulls import load_hulls
-
-    hulls = load_hulls(hulls_name)
-    n_planes = {c: hulls[c].num_planes for c in hulls.category_names}
-    out = {}
-    for r in RECURSIONS[1:]:
-        path = f"data/{r}/targets/part-00000.parquet"
-        try:
-            with dvc.api.open(path, rev=ref, mode="rb") as fh:
-                table = pq.read_table(io.BytesIO(fh.read()))
-        except Exception as exc:  # a missing artifact only drops this table
-            if known and r in known:
-                out[r] = known[r]
-                continue
-            typer.echo(f"warning: {ref}:{path}: not readable ({type(exc).__name__})", err=True)
-            continue
-        out[r] = plane_choice_stats(table.column("category").to_pylist(),
-                                    table.column("chosen_plane").to_pylist(),
-                                    table.column("chosen_candidate").to_pylist(), n_planes)
-    return out
-
-
 def _read_json(path: Path) -> dict | None:
     """The JSON object in ``path``, or None when the file does not exist."""
     return json.loads(path.read_text()) if path.is_file() else None
@@ -560,27 +284,28 @@ def report_command(
 ) -> None:
     """Collect the experiments' metrics into reports/benchmark.{md,json} and two PNGs (the
     throughput section from the committed timing records unless --local-timings)."""
-    specs = plan()
-    records, stale = collect_runs(specs, head_params())
+    loaded = load_plan()
+    specs, reference = loaded.experiments, loaded.reference
+    records, stale = collect_runs(specs, head_params(), loaded=loaded)
     if not records:
         typer.echo(f"error: refs/exps, {RUNS}: no benchmark experiment found; run "
                    "`pph benchmark run` first", err=True)
         raise typer.Exit(2)
     summary = summarise(specs, {k: r["digest"] for k, r in records.items()},
-                        ABLATION_FRACTION, SELF_TRAINING, REFERENCE)
+                        loaded.ablation_fraction, loaded.self_training, reference)
     timings = _read_json(TIMINGS) or {}
     summary["stale"] = stale
     summary["timings_s"] = {k: timings[k] for k in records if k in timings}
     summary["refs"] = {k: r["ref"] for k, r in records.items()}
     summary["ref_commits"] = {k: r["commit"] for k, r in records.items()}
     diag = {}
-    if REFERENCE in records:
-        record = records[REFERENCE]
+    if reference in records:
+        record = records[reference]
         known = record.get("search_diagnostics")  # from its record of the same commit
         diag = (search_diagnostics(record["ref"], known=known) if record["source"] == "ref"
                 else known or {})
         record["search_diagnostics"] = diag
-    summary["search_diagnostics"] = {REFERENCE: diag}
+    summary["search_diagnostics"] = {reference: diag}
     for name, record in records.items():
         write_text(record_path(name), record_json(record))
     curves = read_curves(CURVES)
@@ -603,7 +328,7 @@ def report_command(
             ("Time", (f"Measured wall time of `pph benchmark run` per experiment "
                       f"(2 CPU cores), {total / 60:.0f} min in all:\n" + timing_lines)
              if timing_lines else "No timings recorded."),
-            (f"Search choices ({REFERENCE})",
+            (f"Search choices ({reference})",
              "Which plane eq. 6 picks per keypoint, and whether an exploratory "
              "candidate still won that plane in the last round:\n\n"
              + diagnostics_markdown(diag))],
@@ -618,3 +343,8 @@ def report_command(
     write_text(out.with_name(DETAIL), render_detail(summary, meta))
     typer.echo(f"wrote {out}, {json_out}, {figures}/recursions.png, {figures}/unlabeled.png "
                f"({len(records)} of {len(specs)} experiments; records in {RUNS})")
+
+
+# the plan's names, for code that reads them from here (tests, docs)
+__all__ = ["app", "curve_record", "exp_command", "exp_settings", "plan", "read_curves",
+           "throughput_section"]
