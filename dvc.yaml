@@ -34,10 +34,13 @@ stages:
       - pph/data.py
       - pph/options.py
       - pipeline/__init__.py
+      - pipeline/args
       - pipeline/data
       - pipeline/errors.py
       - pipeline/hulls
       - pipeline/ops/__init__.py
+      - pipeline/ops/crop.py
+      - pipeline/ops/image_io.py
       - pipeline/ops/raster.py
       - pipeline/runtime/__init__.py
       - pipeline/runtime/atomic.py
@@ -69,6 +72,7 @@ stages:
       - pph/data.py
       - pph/options.py
       - pipeline/__init__.py
+      - pipeline/args
       - pipeline/data
       - pipeline/errors.py
       - pipeline/eval
@@ -102,6 +106,7 @@ stages:
       - pph/data.py
       - pph/options.py
       - pipeline/__init__.py
+      - pipeline/args
       - pipeline/data
       - pipeline/errors.py
       - pipeline/hulls
@@ -110,6 +115,7 @@ stages:
       - pipeline/pseudo/__init__.py
       - pipeline/pseudo/io.py
       - pipeline/pseudo/search.py
+      - pipeline/pseudo/store.py
       - pipeline/pseudo/visibility.py
       - pipeline/runtime
       - pipeline/synth
@@ -144,6 +150,7 @@ stages:
       - pph/data.py
       - pph/options.py
       - pipeline/__init__.py
+      - pipeline/args
       - pipeline/data
       - pipeline/errors.py
       - pipeline/eval
@@ -187,6 +194,7 @@ stages:
         - pph/data.py
         - pph/options.py
         - pipeline/__init__.py
+        - pipeline/args
         - pipeline/data
         - pipeline/errors.py
         - pipeline/hulls
@@ -196,6 +204,7 @@ stages:
         - pipeline/pseudo/inference.py
         - pipeline/pseudo/io.py
         - pipeline/pseudo/mc.py
+        - pipeline/pseudo/store.py
         - pipeline/pseudo/welch.py
         - pipeline/runtime
         - pipeline/synth
@@ -229,12 +238,14 @@ stages:
         - pph/data.py
         - pph/options.py
         - pipeline/__init__.py
+        - pipeline/args
         - pipeline/data
         - pipeline/errors.py
         - pipeline/eval/__init__.py
         - pipeline/eval/metrics.py
         - pipeline/hulls
         - pipeline/ops/__init__.py
+        - pipeline/ops/image_io.py
         - pipeline/ops/raster.py
         - pipeline/pseudo
         - pipeline/runtime
@@ -266,12 +277,14 @@ stages:
         - pph/data.py
         - pph/options.py
         - pipeline/__init__.py
+        - pipeline/args
         - pipeline/data
         - pipeline/errors.py
         - pipeline/eval/__init__.py
         - pipeline/eval/metrics.py
         - pipeline/hulls
         - pipeline/ops/__init__.py
+        - pipeline/ops/image_io.py
         - pipeline/ops/raster.py
         - pipeline/pseudo
         - pipeline/runtime
@@ -306,6 +319,7 @@ stages:
         - pph/data.py
         - pph/options.py
         - pipeline/__init__.py
+        - pipeline/args
         - pipeline/data
         - pipeline/errors.py
         - pipeline/hulls
@@ -314,6 +328,7 @@ stages:
         - pipeline/pseudo/__init__.py
         - pipeline/pseudo/io.py
         - pipeline/pseudo/search.py
+        - pipeline/pseudo/store.py
         - pipeline/pseudo/visibility.py
         - pipeline/runtime
         - pipeline/synth
@@ -359,6 +374,7 @@ stages:
         - pph/data.py
         - pph/options.py
         - pipeline/__init__.py
+        - pipeline/args
         - pipeline/data
         - pipeline/errors.py
         - pipeline/eval
@@ -400,15 +416,18 @@ stages:
       - pph/data.py
       - pph/options.py
       - pipeline/__init__.py
+      - pipeline/args
       - pipeline/data
       - pipeline/errors.py
       - pipeline/eval
       - pipeline/hulls
       - pipeline/ops/__init__.py
       - pipeline/ops/coords.py
+      - pipeline/ops/image_io.py
       - pipeline/ops/raster.py
       - pipeline/pseudo/__init__.py
       - pipeline/pseudo/io.py
+      - pipeline/pseudo/store.py
       - pipeline/report/__init__.py
       - pipeline/report/charts.py
       - pipeline/report/figures.py

@@ -6,12 +6,14 @@ import dataclasses
 from typing import Any
 
 import torch
+from pydantic import BaseModel, ValidationError
 
+from pipeline.args.model import ModelArgs, model_args_error
+from pipeline.args.sections import TrainSection
 from pipeline.hulls import HullSet
-from pipeline.nets import ModelArgs, ModelArgsError
 from pipeline.train.engine import TrainArgs
 from pipeline.train.losses import LossWeights
-from pph.config import Config, ConfigError, TrainSection, as_dict
+from pph.config import Config, ConfigError
 
 
 def uses_segmentation(cfg: Config) -> bool:
@@ -19,9 +21,9 @@ def uses_segmentation(cfg: Config) -> bool:
     return not (cfg.data.labeled_fraction >= 1.0 and cfg.train.full_labels_no_segmentation)
 
 
-def _same_named(cls: type, section: Any) -> dict[str, Any]:
+def _same_named(cls: type, section: BaseModel) -> dict[str, Any]:
     """The values of ``section`` for the fields of dataclass ``cls`` that it has by name."""
-    names = {f.name for f in dataclasses.fields(section)}
+    names = type(section).model_fields
     return {f.name: getattr(section, f.name) for f in dataclasses.fields(cls) if f.name in names}
 
 
@@ -37,10 +39,13 @@ def build_model_args(cfg: Config, hulls: HullSet) -> ModelArgs:
             num_seg_classes=hulls.num_classes,
             image_size=cfg.data.image_size,
             with_segmentation=uses_segmentation(cfg),
-            **as_dict(cfg.model),
+            **cfg.model.model_dump(),
         )
-    except ModelArgsError as exc:
-        if exc.field in {f.name for f in dataclasses.fields(cfg.model)}:
+    except ValidationError as error:
+        exc = model_args_error(error)
+        if exc is None:  # a type the hull set gives (the config's types are checked on load)
+            raise ConfigError(f"data.hulls {cfg.data.hulls}: {error.errors()[0]['msg']}") from None
+        if exc.field in type(cfg.model).model_fields:
             raise ConfigError(exc.describe(f"model.{exc.field}")) from None
         if exc.field == "image_size":
             raise ConfigError(exc.describe("data.image_size")) from None

@@ -6,9 +6,10 @@ training code (and its dvc.yaml deps stay the data code).
 
 from __future__ import annotations
 
+from pipeline.args.sections import DataSection
 from pipeline.errors import UserError
 from pipeline.hulls import HullSet, UnknownCategoryError, load_hulls
-from pph.config import Config, DataSection, as_dict
+from pph.config import Config
 
 
 def build_hulls(data: DataSection) -> HullSet:
@@ -20,11 +21,8 @@ def build_hulls(data: DataSection) -> HullSet:
 
 
 def synth_config(cfg: Config):
-    """``data.synth`` and ``data.image_size`` as a :class:`pipeline.synth.SynthConfig`."""
+    """``data.synth`` and ``data.image_size`` as a :class:`pipeline.synth.SynthConfig` (both
+    checked when the params were read)."""
     from pipeline.synth import SynthConfig
 
-    values = {k: tuple(v) if isinstance(v, list) else v for k, v in as_dict(cfg.data.synth).items()}
-    try:
-        return SynthConfig(image_size=cfg.data.image_size, **values)
-    except ValueError as exc:
-        raise UserError(f"data.synth: {exc}") from None
+    return SynthConfig(image_size=cfg.data.image_size, **cfg.data.synth.model_dump())

@@ -1,21 +1,23 @@
-"""What the stage commands share: the ``--params``/``--set``/``--recursion`` options, the shard
-options of the sharded stages (infer, filter, search), the data / artifact / progress options
-several stages take, and error handling."""
+"""What the stage commands share, as named option types each command lists in its own signature
+(typer reads them as they are written): ``--recursion``, ``--params`` and ``--set`` first, the
+data / artifact options several stages take, ``--progress`` and the shard options of the sharded
+stages (infer, filter, search; :class:`pipeline.runtime.distributed.ShardOptions`) last; and
+:func:`user_errors`, the one-line error handling around every command."""
 
 from __future__ import annotations
 
 import functools
-import inspect
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any, NamedTuple, TypeVar
+from typing import Annotated, Any, TypeVar
 
 import typer
 
 from pipeline.errors import UserError
 from pph.config import Config, load_config
 
+PARAMS = Path("params.yaml")
 ParamsOpt = Annotated[Path, typer.Option("--params", help="params file (YAML)")]
 SetOpt = Annotated[
     list[str] | None,
@@ -46,6 +48,7 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 
 def config_from(params: Path, overrides: list[str] | None) -> Config:
+    """The configuration a stage runs with: ``--params`` and its ``--set`` overrides."""
     return load_config(params, overrides or [])
 
 
@@ -62,62 +65,3 @@ def user_errors(fn: F) -> F:
             raise typer.Exit(code=2) from None
 
     return wrapper  # type: ignore[return-value]
-
-
-class Common(NamedTuple):
-    """The options every stage command shares, as :func:`stage_command` parsed them."""
-
-    recursion: str  # "" for a stage without --recursion
-    params: Path
-    overrides: list[str]
-    progress: bool
-    shards: tuple[int | None, int | None, bool]  # --shard-index, --shard-count, --merge
-
-    def config(self) -> Config:
-        return config_from(self.params, self.overrides)
-
-
-def _option(name: str, default: Any, annotation: Any) -> inspect.Parameter:
-    return inspect.Parameter(
-        name, inspect.Parameter.POSITIONAL_OR_KEYWORD, default=default, annotation=annotation
-    )
-
-
-def stage_command(
-    recursion: str | None = None, progress: bool = True, shards: bool = False
-) -> Callable[[F], F]:
-    """Give a stage command ``fn(common: Common, <its own options>)`` the shared options:
-    ``--recursion`` (default ``recursion``; none when None), ``--params`` and ``--set`` first,
-    ``--progress`` and, with ``shards``, ``--shard-index``/``--shard-count``/``--merge`` last;
-    :func:`user_errors` around it. Written once here instead of in every stage's signature."""
-
-    def wrap(fn: F) -> F:
-        own = list(inspect.signature(fn, eval_str=True).parameters.values())[1:]
-        head = [_option("recursion", recursion, RecursionOpt)] if recursion is not None else []
-        head += [_option("params", Path("params.yaml"), ParamsOpt), _option("set_", None, SetOpt)]
-        tail = [_option("progress", True, ProgressOpt)] if progress else []
-        if shards:
-            tail += [
-                _option("shard_index", None, ShardIndexOpt),
-                _option("shard_count", None, ShardCountOpt),
-                _option("merge", False, MergeOpt),
-            ]
-
-        @functools.wraps(fn)
-        def command(**kwargs: Any) -> Any:
-            common = Common(
-                kwargs.pop("recursion", ""),
-                kwargs.pop("params"),
-                kwargs.pop("set_") or [],
-                kwargs.pop("progress", True),
-                (kwargs.pop("shard_index", None), kwargs.pop("shard_count", None),
-                 kwargs.pop("merge", False)),
-            )
-            return fn(common, **kwargs)
-
-        parameters = head + own + tail
-        command.__signature__ = inspect.Signature(parameters)  # type: ignore[attr-defined]
-        command.__annotations__ = {p.name: p.annotation for p in parameters}
-        return user_errors(command)  # type: ignore[return-value]
-
-    return wrap

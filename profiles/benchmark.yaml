@@ -7,7 +7,7 @@ data:
 train:
   # 80 epochs of 20 steps: doubling 1600 steps changes the 100 % model's validation 2D L2 by
   # +0.6 % (reports/benchmark/curves/f100.json); recursion 0 below 100 % labels trains for the
-  # budget of its lowest validation error (pph/tools/benchmark.py R0_EPOCHS)
+  # budget of its lowest validation error (reports/benchmark/plan.yaml r0_epochs)
   epochs: 80
   recursion_epochs: 80
   steps_per_epoch: 20

@@ -14,17 +14,20 @@ from pph import options as opt
 from pph.data import build_hulls
 
 
-@opt.stage_command(recursion="baseline")
+@opt.user_errors
 def command(
-    common: opt.Common,
+    recursion: opt.RecursionOpt = "baseline",
+    params: opt.ParamsOpt = opt.PARAMS,
+    set_: opt.SetOpt = None,
     train_data: opt.DataOpt = ...,
     test_data: opt.TestDataOpt = ...,
     metrics_out: opt.MetricsOutOpt = ...,
     detail_out: opt.DetailOutOpt = ...,
     predictions_out: opt.PredictionsOutOpt = ...,
+    progress: opt.ProgressOpt = True,
 ) -> None:
     """Write the trivial baseline's ``metrics.json``, its detail and ``predictions.parquet``."""
-    cfg, name = common.config(), common.recursion
+    cfg, name = opt.config_from(params, set_), recursion
     hulls = build_hulls(cfg.data)
     train = load_prepared(train_data, hulls)
     test = load_prepared(test_data, hulls)

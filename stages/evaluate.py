@@ -19,19 +19,22 @@ from pph.build import build_model_args, resolve_device, set_threads
 from pph.data import build_hulls
 
 
-@opt.stage_command(recursion="r0")
+@opt.user_errors
 def command(
-    common: opt.Common,
+    recursion: opt.RecursionOpt = "r0",
+    params: opt.ParamsOpt = opt.PARAMS,
+    set_: opt.SetOpt = None,
     model: Annotated[Path, typer.Option(help="checkpoint written by pph train")] = ...,
     train_data: opt.DataOpt = ...,
     test_data: opt.TestDataOpt = ...,
     metrics_out: opt.MetricsOutOpt = ...,
     detail_out: opt.DetailOutOpt = ...,
     predictions_out: opt.PredictionsOutOpt = ...,
+    progress: opt.ProgressOpt = True,
 ) -> None:
     """Write ``metrics.json`` (the DVC metric: each split's five means), its detail (test and
     unlabeled-train, every metric overall and per category) and ``predictions.parquet``."""
-    cfg, recursion = common.config(), common.recursion
+    cfg = opt.config_from(params, set_)
     set_threads(cfg)
     hulls = build_hulls(cfg.data)
     train = load_prepared(train_data, hulls)
@@ -40,6 +43,6 @@ def command(
     checkpoint = load_checkpoint(model, build_model_args(cfg, hulls))
     net = net_from_checkpoint(checkpoint, model, device)
     evaluation = evaluate_model(net, train, test, hulls, cfg.evaluate.batch_size, device,
-                                common.progress)
+                                progress)
     write_evaluation(evaluation, metrics_out, detail_out, predictions_out, recursion)
     typer.echo(summary_line(recursion, evaluation.metrics["test"]))

@@ -25,19 +25,25 @@ from pph.config import as_dict
 from pph.data import build_hulls
 
 
-@opt.stage_command(recursion="r1", shards=True)
+@opt.user_errors
 def command(
-    common: opt.Common,
+    recursion: opt.RecursionOpt = "r1",
+    params: opt.ParamsOpt = opt.PARAMS,
+    set_: opt.SetOpt = None,
     mc: opt.McOpt = ...,
     data: opt.DataOpt = ...,
     out: opt.OutDirOpt = ...,
     metrics_out: opt.MetricsOutOpt = ...,
+    progress: opt.ProgressOpt = True,
+    shard_index: opt.ShardIndexOpt = None,
+    shard_count: opt.ShardCountOpt = None,
+    merge: opt.MergeOpt = False,
 ) -> None:
     """Write the pseudo-label L_E per unlabeled sample (MC certainty, then visibility with depth
     reversal, then plane agreement) and its quality (filter.json); filter.oracle_labels puts
     the ground-truth segmentation in place of the search's labels or of both (a diagnostic
     ceiling)."""
-    cfg, recursion = common.config(), common.recursion
+    cfg = opt.config_from(params, set_)
     hulls = build_hulls(cfg.data)
     unlabeled = load_unlabeled(data, hulls)
     extra = {"recursion": recursion}
@@ -94,4 +100,5 @@ def command(
         report(filtered, artifacts.read_mc(mc, unlabeled, hulls))
 
     key = distributed.run_key("filter", as_dict(cfg), [mc, data], **extra)
-    distributed.run_sharded(common.shards, key, filter_part, merge_parts)
+    shards = distributed.ShardOptions(shard_index, shard_count, merge)
+    distributed.run_sharded(shards, key, filter_part, merge_parts)

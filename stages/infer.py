@@ -42,18 +42,24 @@ def infer_alpha(cfg: Config, recursion: str, params: str = "params.yaml") -> flo
     return recursion_alpha(cfg.infer.alpha, cfg.infer.alpha_decay, names.index(recursion))
 
 
-@opt.stage_command(recursion="r1", shards=True)
+@opt.user_errors
 def command(
-    common: opt.Common,
+    recursion: opt.RecursionOpt = "r1",
+    params: opt.ParamsOpt = opt.PARAMS,
+    set_: opt.SetOpt = None,
     model: Annotated[Path, typer.Option(help="previous recursion's checkpoint")] = ...,
     data: opt.DataOpt = ...,
     out: opt.OutDirOpt = ...,
+    progress: opt.ProgressOpt = True,
+    shard_index: opt.ShardIndexOpt = None,
+    shard_count: opt.ShardCountOpt = None,
+    merge: opt.MergeOpt = False,
 ) -> None:
     """Run T_B, T_R, T_X once and T_S N_D times per unlabeled image; Welch certainty."""
-    cfg, recursion = common.config(), common.recursion
-    progress = common.progress
+    cfg = opt.config_from(params, set_)
+    progress = progress
     set_threads(cfg)
-    alpha = infer_alpha(cfg, recursion, str(common.params))
+    alpha = infer_alpha(cfg, recursion, str(params))
     extra = {
         "recursion": recursion,
         "n_dropout": cfg.infer.n_dropout,
@@ -102,4 +108,5 @@ def command(
         typer.echo(f"{recursion}: merged {shard.count} MC shards into {out}")
 
     key = distributed.run_key("infer", as_dict(cfg), [model, data], **extra)
-    distributed.run_sharded(common.shards, key, infer_part, merge_parts)
+    shards = distributed.ShardOptions(shard_index, shard_count, merge)
+    distributed.run_sharded(shards, key, infer_part, merge_parts)

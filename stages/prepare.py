@@ -24,15 +24,16 @@ RAW_INPUT_PARAMS = (
 NO_RAW_INPUT = "data/README.md"
 
 
-@opt.stage_command(progress=False)
+@opt.user_errors
 def command(
-    common: opt.Common,
+    params: opt.ParamsOpt = opt.PARAMS,
+    set_: opt.SetOpt = None,
     out: Annotated[Path, typer.Option(help="output directory")] = ...,
 ) -> None:
     """Generate (synthetic) or convert (pascal3d) the dataset into the prepared schema."""
     from pipeline.data.dataset import Pascal3DSource, SyntheticSource, prepare_dataset
 
-    cfg = common.config()
+    cfg = opt.config_from(params, set_)
     data = cfg.data
     if data.source == "synthetic":
         source = SyntheticSource(
@@ -44,7 +45,7 @@ def command(
                  if getattr(p3d, key) == NO_RAW_INPUT]
         if unset:
             raise UserError(
-                f"{common.params}: {', '.join(unset)} {'is' if len(unset) == 1 else 'are'} "
+                f"{params}: {', '.join(unset)} {'is' if len(unset) == 1 else 'are'} "
                 f"{NO_RAW_INPUT}, params.yaml's stand-in while the source is synthetic; set the "
                 "PASCAL3D+ paths (profiles/pascal3d.yaml has the default layout "
                 "data/pascal3d/..., docs/pascal3d.md)"

@@ -17,14 +17,16 @@ from pph import options as opt
 from pph.data import build_hulls
 
 
-@opt.stage_command()
+@opt.user_errors
 def command(
-    common: opt.Common,
+    params: opt.ParamsOpt = opt.PARAMS,
+    set_: opt.SetOpt = None,
     reports: Annotated[Path, typer.Option("--out", help="reports directory")] = ...,
     data_dir: Annotated[Path, typer.Option(help="data directory")] = ...,
+    progress: opt.ProgressOpt = True,
 ) -> None:
     """Summarise every recursion's metrics and pseudo-labels."""
-    cfg = common.config()
+    cfg = opt.config_from(params, set_)
     hulls = build_hulls(cfg.data)
     names = cfg.recursion_names()
     results = read_metrics(reports, names)

@@ -32,18 +32,24 @@ from pph.config import as_dict
 from pph.data import build_hulls
 
 
-@opt.stage_command(recursion="r1", shards=True)
+@opt.user_errors
 def command(
-    common: opt.Common,
+    recursion: opt.RecursionOpt = "r1",
+    params: opt.ParamsOpt = opt.PARAMS,
+    set_: opt.SetOpt = None,
     mc: opt.McOpt = ...,
     labels: Annotated[Path, typer.Option(help="filtered artifact directory")] = ...,
     data: opt.DataOpt = ...,
     out: opt.OutDirOpt = ...,
     metrics_out: opt.MetricsOutOpt = ...,
+    progress: opt.ProgressOpt = True,
+    shard_index: opt.ShardIndexOpt = None,
+    shard_count: opt.ShardCountOpt = None,
+    merge: opt.MergeOpt = False,
 ) -> None:
     """Write per sample and keypoint the searched 2D target, the chosen plane and candidate,
     its IoU and whether it moved, and the targets' quality (search.json)."""
-    cfg, recursion = common.config(), common.recursion
+    cfg = opt.config_from(params, set_)
     hulls = build_hulls(cfg.data)
     unlabeled = load_unlabeled(data, hulls)
     extra = {"recursion": recursion, "enabled": cfg.search.enabled}
@@ -92,4 +98,5 @@ def command(
         )
 
     key = distributed.run_key("search", as_dict(cfg), [mc, labels, data], **extra)
-    distributed.run_sharded(common.shards, key, search_part, merge_parts)
+    shards = distributed.ShardOptions(shard_index, shard_count, merge)
+    distributed.run_sharded(shards, key, search_part, merge_parts)

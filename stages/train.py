@@ -54,27 +54,34 @@ def online_args(
     )
 
 
-@opt.stage_command(recursion="r0")
+@opt.user_errors
 def command(
-    common: opt.Common,
+    recursion: opt.RecursionOpt = "r0",
+    params: opt.ParamsOpt = opt.PARAMS,
+    set_: opt.SetOpt = None,
     data: opt.DataOpt = ...,
     init: Annotated[Path | None, typer.Option(help="previous recursion's model (r > 0)")] = None,
     labels: Annotated[Path | None, typer.Option(help="filtered pseudo-labels dir (r > 0)")] = None,
     targets: Annotated[Path | None, typer.Option(help="searched 2D targets dir (r > 0)")] = None,
     out: Annotated[Path, typer.Option(help="model checkpoint")] = ...,
     curve: Annotated[Path, typer.Option(help="training curve CSV")] = ...,
+    progress: opt.ProgressOpt = True,
 ) -> None:
     """Train one recursion's model and write its checkpoint and training curve."""
     env = distributed.from_env()
     try:
-        _train(env, common, data, init, labels, targets, out, curve)
+        _train(env, opt.config_from(params, set_), recursion, params, progress,
+               data, init, labels, targets, out, curve)
     finally:
         distributed.shutdown()
 
 
 def _train(
     env: distributed.DistEnv,
-    common: opt.Common,
+    cfg: Config,
+    recursion: str,
+    params: Path,
+    progress: bool,
     data: Path,
     init: Path | None,
     labels: Path | None,
@@ -82,7 +89,6 @@ def _train(
     out: Path,
     curve: Path,
 ) -> None:
-    cfg, recursion = common.config(), common.recursion
     set_threads(cfg)
     hulls = build_hulls(cfg.data)
     prepared = load_prepared(data, hulls)
@@ -91,7 +97,7 @@ def _train(
         if labels is None or targets is None:
             raise DataError(f"train -r {recursion}: --labels and --targets are required for r > 0")
         unlabeled = prepared.subset(~prepared.is_labeled)
-        args = online_args(cfg, recursion, str(common.params))
+        args = online_args(cfg, recursion, str(params))
         maps = ("pseudo_labels",) if args is None else ("pseudo_labels", "search_labels")
         filtered = read_filtered(labels, unlabeled, maps=maps)  # read once
         pseudo = read_pseudo_for_training(labels, targets, unlabeled, hulls, filtered)
@@ -112,7 +118,7 @@ def _train(
         model_path=out,
         curve_path=curve,
         env=env,
-        progress=common.progress,
+        progress=progress,
         log=typer.echo,
         online=online,
     )

@@ -409,7 +409,7 @@ def test_added_recursions_are_read_and_planned(tmp_path):
     import yaml
     from dvc.utils.hydra import apply_overrides
 
-    from pph.config import _flatten as flatten_params
+    from pph.config import flatten as flatten_params
     from pph.config import load_config
     from pph.tools.bench_plan import exp_command, plan
     from pph.tools.bench_runs import RECURSIONS, head_params, recursions_of, settings_mismatch
@@ -629,7 +629,7 @@ def test_runs_come_from_their_ref_else_their_committed_record(tmp_path, monkeypa
     import yaml
 
     from pipeline.errors import UserError
-    from pph.config import _flatten
+    from pph.config import flatten
     from pph.tools.bench_plan import load_plan
     from pph.tools.bench_runs import (
         collect_runs,
@@ -673,7 +673,7 @@ def test_runs_come_from_their_ref_else_their_committed_record(tmp_path, monkeypa
         for part in path:
             node = node[part]
         node[last] = value
-    assert dict(_flatten(params)) == planned_params(specs[0], head, loaded)
+    assert dict(flatten(params)) == planned_params(specs[0], head, loaded)
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
     for r, m in (("r0", 16.0), ("r1", 14.5)):
         (tmp_path / "reports" / r).mkdir(parents=True)

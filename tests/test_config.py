@@ -8,11 +8,13 @@ from pathlib import Path
 
 import pytest
 from defaults import committed_params
+from pydantic import BaseModel
 
+from pipeline.args.sections import TrainSection
 from pipeline.train.engine import TrainArgs
 from pipeline.train.losses import LossWeights
 from pph.build import build_loss_weights, build_model_args, build_train_args
-from pph.config import Config, ConfigError, TrainSection, as_dict, load_config, profile_overrides
+from pph.config import Config, ConfigError, as_dict, load_config, profile_overrides
 from pph.data import build_hulls
 from pph.tools.profile import command_for, hydra_value
 
@@ -81,11 +83,11 @@ def test_unknown_key_in_file_names_file_and_key(tmp_path):
 
 
 def _sections(cls: type = Config) -> list[type]:
-    """``cls`` and every section dataclass nested in it."""
+    """``cls`` and every section model nested in it."""
     found = [cls]
-    for hint in typing.get_type_hints(cls).values():
-        for tp in (hint, *typing.get_args(hint)):
-            if dataclasses.is_dataclass(tp):
+    for info in cls.model_fields.values():
+        for tp in (info.annotation, *typing.get_args(info.annotation)):
+            if isinstance(tp, type) and issubclass(tp, BaseModel):
                 found += _sections(tp)
     return found
 
@@ -94,9 +96,8 @@ def test_params_yaml_is_the_only_source_of_defaults():
     sections = _sections(Config)
     assert len(sections) == 12  # Config, ten sections and RecursionSection
     for cls in sections:
-        for f in dataclasses.fields(cls):
-            assert f.default is dataclasses.MISSING, f"{cls.__name__}.{f.name}"
-            assert f.default_factory is dataclasses.MISSING, f"{cls.__name__}.{f.name}"
+        for name, info in cls.model_fields.items():
+            assert info.is_required(), f"{cls.__name__}.{name}"
 
 
 @pytest.mark.parametrize(
@@ -136,7 +137,7 @@ def test_model_args_come_from_the_model_section():
 
 
 def test_train_args_and_loss_weights_come_from_the_train_section():
-    train_keys = {f.name for f in dataclasses.fields(TrainSection)}
+    train_keys = set(TrainSection.model_fields)
     assert {f.name for f in dataclasses.fields(LossWeights)} <= train_keys
     assert {f.name for f in dataclasses.fields(TrainArgs)} <= train_keys | {"weights"}
     cfg = load_config(PARAMS, ["train.w_seg=0.5", "train.lr_decay_epochs=[3]"])
@@ -196,6 +197,18 @@ OUT_AND_IN = {
     "data.image_size": (50, 48),
     "data.labeled_fraction": (0, 1),
     "data.pascal3d.bbox_enlarge": (0, 0.5),
+    "data.synth.elevation_range": ("[-91,0]", "[-90,90]"),
+    "data.synth.max_tilt": (-1, 0),
+    "data.synth.fill_range": ("[0,1]", "[0.5,4]"),
+    "data.synth.translation_jitter": (-0.1, 0),
+    "data.synth.truncation_prob": (1.5, 1),
+    "data.synth.truncation_range": ("[0.1,1]", "[0,0.9]"),
+    "data.synth.shape_scale": (-1, 0),
+    "data.synth.colour_jitter": (-1, 0),
+    "data.synth.light_jitter": (-1, 0),
+    "data.synth.noise_std_range": ("[-1,2]", "[0,0]"),
+    "data.synth.blur_sigma_range": ("[-1,2]", "[0,0]"),
+    "data.synth.visibility_tol": (-1, 0),
     "train.epochs": (0, 1),
     "train.recursion_epochs": (0, 1),
     "train.steps_per_epoch": (-1, 0),
@@ -263,6 +276,10 @@ def test_a_value_out_of_range_stops_at_load_naming_file_key_and_range(key):
         ("data.seed=-1",  # numpy's SeedSequence traceback, from prepare, before
          "data.seed: expected an integer in [0, 4294967295] (numpy refuses negative seeds), "
          "got -1"),
+        ("data.synth.fill_range=[0.9,0.5]",  # only when prepare built the generator, before
+         "data.synth.fill_range: expected a pair [low, high] with low <= high, got [0.9, 0.5]"),
+        ("data.synth.elevation_range=[-95,10]",
+         "data.synth.elevation_range[0]: expected degrees in [-90, 90], got -95.0"),
         ("data.categories=[car,chair,car]",  # silently the same as [car, chair] before
          "data.categories: category 'car' is listed twice; expected each once"),
     ],

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import subprocess
 import sys
@@ -150,8 +149,9 @@ def test_train_projection_uses_bf16_under_amp(tmp_path):
     seconds = {s: (10.0, 20.0) for s in rehearsal.STAGES}
     measured = _measured(tmp_path, seconds)
     plain = cost.project(measured)["stages"]["train"]
-    measured["config"] = dataclasses.replace(
-        measured["config"], train=dataclasses.replace(measured["config"].train, amp=True))
+    config = measured["config"]
+    measured["config"] = config.model_copy(
+        update={"train": config.train.model_copy(update={"amp": True})})
     amp = cost.project(measured)["stages"]["train"]
     assert amp["gpu_seconds"] == pytest.approx(
         plain["gpu_seconds"] * cost.Node().fp32_tflops / cost.Node().bf16_tflops)

@@ -140,7 +140,7 @@ def test_a_schedule_over_the_run_s_length_takes_a_run_per_budget():
 def test_a_model_without_segmentation_reports_no_miou():
     torch.set_num_threads(1)
     train_data, validation = curve_split(DATA, 1.0, 0.3, 0)
-    args = dataclasses.replace(MODEL_ARGS, with_segmentation=False)
+    args = MODEL_ARGS.model_copy(update={"with_segmentation": False})
     (point,) = learning_curve(train_data, DATA, validation, HULLS, args, ARGS, [2],
                               eval_batch_size=5, progress=False)
     assert point["val"]["miou"] is None and point["test"]["miou"] is None

@@ -119,7 +119,7 @@ def ground_truth_labels(root: Path) -> None:
     ground-truth planar map, so that the search has planes to score and moves keypoints."""
     from pipeline.data.png import encode_png
     from pipeline.data.prepared import load_prepared
-    from pipeline.pseudo.io import read_artifact, write_part
+    from pipeline.pseudo.store import read_artifact, write_part
     from pph.config import load_config
     from pph.data import build_hulls
 
@@ -166,7 +166,7 @@ def test_search_two_ranks_merge_to_the_single_process_artifact(run):
     part = "data/{}/targets/part-00000.parquet"
     assert same_bytes(run.root / part.format("r1"), run.root / part.format("r1d"))
     assert same_bytes(run.root / "reports/r1/search.json", run.root / "reports/r1d/search.json")
-    from pipeline.pseudo.io import read_artifact
+    from pipeline.pseudo.store import read_artifact
 
     table, _ = read_artifact(run.root / "data/r1/targets", "targets")
     moved = [m for row in table.column("moved").to_pylist() for m in row]
@@ -174,7 +174,7 @@ def test_search_two_ranks_merge_to_the_single_process_artifact(run):
 
 
 def test_filter_separate_shards_and_merge(run):
-    from pipeline.pseudo.io import staging_dir
+    from pipeline.pseudo.store import staging_dir
 
     out = run.root / "data/r1s/filtered"
     for i in (0, 1):
@@ -191,7 +191,7 @@ def test_filter_separate_shards_and_merge(run):
 
 def test_merge_refuses_missing_and_stale_shards(run, tmp_path):
     from pipeline.errors import DataError
-    from pipeline.pseudo.io import merge_shards, read_artifact, staging_dir, write_shard
+    from pipeline.pseudo.store import merge_shards, read_artifact, staging_dir, write_shard
 
     table, extra = read_artifact(run.root / "data/r1/filtered", "filtered")
     cols = {name: table.column(name).to_pylist() for name in table.schema.names}

@@ -20,7 +20,7 @@ from pipeline.data.png import encode_png
 from pipeline.errors import DataError
 from pipeline.hulls import load_hulls
 from pipeline.pseudo.diff import LabelsVersion, as_dict, diff_labels, format_table
-from pipeline.pseudo.io import read_artifact, write_part
+from pipeline.pseudo.store import read_artifact, write_part
 from pph.tools.labels import app
 
 ROOT = Path(__file__).resolve().parents[1]

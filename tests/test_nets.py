@@ -1,6 +1,5 @@
 """Smoke tests for every head (timm style) and reference tests for the C3DPO lifter."""
 
-import dataclasses
 import math
 
 import pytest
@@ -231,13 +230,13 @@ def test_resnet_backbone_errors(tmp_path):
 
 
 def test_model_args_and_input_validation():
-    with pytest.raises(ValueError, match=r"ModelArgs\.backbone"):
+    with pytest.raises(ValueError, match=r"ModelArgs\s+backbone"):  # a type: pydantic's words
         tiny_args(backbone="vgg")
     with pytest.raises(ValueError, match=r"ModelArgs\.image_size"):
         tiny_args(image_size=30)
     with pytest.raises(ValueError, match=r"ModelArgs\.seg_dropout"):
         tiny_args(seg_dropout=1.0)
-    assert dataclasses.replace(tiny_args(), coordconv=False).coordconv is False
+    assert tiny_args().model_copy(update={"coordconv": False}).coordconv is False
     model = build_model(tiny_args())
     images, class_mask, _ = make_batch()
     with pytest.raises(ValueError, match="images"):

@@ -17,10 +17,7 @@ import pytest
 from defaults import committed_params
 
 from pipeline.data.pascal3d import (
-    CropWindow,
     c3dpo_box_visibility,
-    crop_image,
-    crop_window,
     frame_offsets,
     pascal3d_records,
     scan_pascal3d,
@@ -32,6 +29,7 @@ from pipeline.errors import DataError
 from pipeline.eval.evaluation import evaluate
 from pipeline.hulls import CategoryHull, check_hulls, load_hulls
 from pipeline.hulls.templates import write_templates
+from pipeline.ops.crop import CropWindow, crop_image, crop_window
 
 ROOT = Path(__file__).resolve().parents[1]
 HULL_SETS = ("pascal3d", "pascal3d-fine")

@@ -12,12 +12,12 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from pipeline.data.pascal3d import CropWindow, crop_image
 from pipeline.data.prepared import class_masks, load_prepared
 from pipeline.errors import DataError, UserError
 from pipeline.eval.run import evaluate_model
 from pipeline.nets.inference import predict as net_predict
 from pipeline.ops.coords import points3d_to_pixels, to_pixels
+from pipeline.ops.crop import CropWindow, crop_image
 from pipeline.predict import (
     MAX_PIXELS,
     PredictionResult,
@@ -358,7 +358,6 @@ def test_mc_certainty(tiny):
 def test_a_checkpoint_loads_without_the_imagenet_file_it_was_trained_from(tmp_path):
     """The checkpoint holds every weight: load_model never reads model.backbone_weights (the
     file exists where the model was trained, not necessarily where it is used)."""
-    import dataclasses
 
     import torch
     from test_nets import tiny_args
@@ -371,7 +370,7 @@ def test_a_checkpoint_loads_without_the_imagenet_file_it_was_trained_from(tmp_pa
     args = tiny_args(num_keypoints=hulls.num_keypoints, num_seg_classes=hulls.num_classes,
                      backbone="resnet18", image_size=64)
     net = build_model(args)
-    stored = dataclasses.asdict(args) | {"backbone_weights": str(tmp_path / "gone.pth")}
+    stored = args.model_dump() | {"backbone_weights": str(tmp_path / "gone.pth")}
     save_checkpoint(tmp_path / "model.pt", {
         "model_args": stored,
         "config": {"data": {"hulls": "synthetic", "categories": ["car"]}},

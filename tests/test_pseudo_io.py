@@ -18,17 +18,15 @@ from pipeline.pseudo.io import (
     FilteredRows,
     MCRows,
     TargetRows,
-    merge_shards,
-    read_artifact,
     read_filtered,
     read_mc,
     read_pseudo_for_training,
     read_targets,
     write_filtered,
     write_mc,
-    write_part,
     write_targets,
 )
+from pipeline.pseudo.store import merge_shards, read_artifact, write_part
 from pipeline.runtime.distributed import Shard
 
 SIZE = 16

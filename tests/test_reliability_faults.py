@@ -30,7 +30,7 @@ import torch
 import pipeline.data.parquet as parquet_io
 from pipeline.data.parquet import read_table, write_table
 from pipeline.nets.checkpoint import load_checkpoint, save_checkpoint
-from pipeline.pseudo.io import read_artifact, write_part
+from pipeline.pseudo.store import read_artifact, write_part
 from pipeline.runtime.atomic import atomic_dir, remove_leftovers, write_bytes, write_text
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -30,8 +30,8 @@ from pipeline.data.parquet import read_table, write_table
 from pipeline.data.png import encode_png
 from pipeline.hulls import dump_hulls, load_hulls
 from pipeline.ops.raster import render_planar_maps
-from pipeline.pseudo.io import read_artifact, write_part
 from pipeline.pseudo.search import draw_noise, search_pseudo_targets
+from pipeline.pseudo.store import read_artifact, write_part
 from pipeline.pseudo.welch import welch_t_test
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import math
 
@@ -390,18 +389,21 @@ def test_generate_mixed_is_independent_of_the_other_categories(hulls):
 
 
 def test_config_errors_name_the_field(hulls):
-    with pytest.raises(ValueError, match="unknown key"):
-        SynthConfig.from_dict({"image_sise": 32})
+    with pytest.raises(ValueError, match="image_sise"):  # an unknown key
+        SynthConfig(**{"image_sise": 32})
     with pytest.raises(ValueError, match="fill_range"):
         SynthConfig(fill_range=(0.9, 0.5))
     with pytest.raises(ValueError, match="truncation_prob"):
         SynthConfig(truncation_prob=1.5)
     with pytest.raises(ValueError, match="image_size"):
         SynthConfig(image_size=4)
-    assert SynthConfig.from_dict({"elevation_range": [5, 10]}).elevation_range == (5, 10)
+    assert SynthConfig(elevation_range=[5, 10]).elevation_range == (5, 10)  # a YAML list
     with pytest.raises(ValueError, match="category 'bus'"):
         generate(hulls, "bus", 1, seed=0)
-    assert dataclasses.replace(SynthConfig(), image_size=32).image_size == 32
+    with pytest.raises(ValueError, match="elevation_range"):
+        SynthConfig(elevation_range=(10, 5))
+    with pytest.raises(ValueError, match="max_tilt"):
+        SynthConfig(max_tilt=float("nan"))
 
 
 def test_other_image_sizes(hulls):

@@ -1,4 +1,6 @@
-"""Lossless PNG encoding of images ``(H, W, 3)`` uint8 RGB and label maps ``(H, W)`` uint8."""
+"""Lossless PNG encoding of images ``(H, W, 3)`` uint8 RGB and label maps ``(H, W)`` uint8: the
+PNG columns of the prepared data and of the pseudo-label artifacts (decoding through
+:func:`pipeline.ops.image_io.imdecode`)."""
 
 from __future__ import annotations
 
@@ -6,6 +8,7 @@ import cv2
 import numpy as np
 
 from pipeline.errors import DataError
+from pipeline.ops.image_io import bgr_to_rgb, imdecode
 
 
 def encode_png(array: np.ndarray) -> bytes:
@@ -25,17 +28,11 @@ def decode_png(data: bytes, channels: int, shape: tuple[int, int], where: str) -
     """Decode PNG bytes to ``(H, W, 3)`` RGB (channels=3) or ``(H, W)`` (channels=1) uint8."""
     if not data:
         raise DataError(f"{where}: missing (null or empty); expected PNG bytes")
-    flag = cv2.IMREAD_COLOR if channels == 3 else cv2.IMREAD_UNCHANGED
-    level = cv2.utils.logging.getLogLevel()
-    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)  # we report it ourselves
-    try:
-        img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flag)
-    finally:
-        cv2.utils.logging.setLogLevel(level)
+    img = imdecode(data, cv2.IMREAD_COLOR if channels == 3 else cv2.IMREAD_UNCHANGED)
     if img is None:
         raise DataError(f"{where}: not a decodable PNG image")
     if channels == 3:
-        img = img[..., ::-1]
+        img = bgr_to_rgb(img)
     elif img.ndim != 2:
         raise DataError(f"{where}: expected a single-channel label PNG, got shape {img.shape}")
     if img.shape[:2] != tuple(shape):

@@ -11,9 +11,10 @@ Package-wide conventions:
 * Segmentation classes: 0 background, 1..P the global planes, ``S = P + 1``; 255 = ignore.
 """
 
+from pipeline.args.model import ModelArgs, ModelArgsError
 from pipeline.nets.backbone import Backbone, build_backbone
 from pipeline.nets.lifter import C3DPOLifter, LifterOutputs
-from pipeline.nets.model import ModelArgs, ModelArgsError, PPHNet, PPHOutputs, build_model
+from pipeline.nets.model import PPHNet, PPHOutputs, build_model
 from pipeline.nets.segmentation import SegmentationDecoder
 from pipeline.nets.transformer import KeypointTransformer, TransformerOutputs
 

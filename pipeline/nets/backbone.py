@@ -22,10 +22,10 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
+from pipeline.args.model import BACKBONES
 from pipeline.errors import UserError
 from pipeline.nets.resnet import ResNet
 
-BACKBONES = ("compact", "resnet18", "resnet50")
 STRIDES = (4, 8, 16)
 
 

@@ -8,7 +8,6 @@ the stored model arguments against the expected ones, naming the first mismatch.
 
 from __future__ import annotations
 
-import dataclasses
 import io
 import pickle
 from pathlib import Path
@@ -65,7 +64,7 @@ def load_checkpoint(path: str | Path, expect_model_args: Any | None = None) -> d
     if version != FORMAT_VERSION:
         raise DataError(f"{path}: field format_version: expected {FORMAT_VERSION}, got {version}")
     if expect_model_args is not None:
-        want = dataclasses.asdict(expect_model_args)
+        want = expect_model_args.model_dump()
         have = ckpt.get("model_args", {})
         for key in sorted(set(want) | set(have)):
             if want.get(key) != have.get(key):
@@ -86,9 +85,10 @@ def net_from_checkpoint(
     not make a model."""
     try:
         args = ModelArgs(**dict(checkpoint.get("model_args") or {}))
-    except TypeError as exc:
-        raise DataError(f"{where}: field model_args: {exc}") from None
-    net = build_model(dataclasses.replace(args, backbone_weights=None))
+    except ValueError as exc:  # pydantic's ValidationError
+        first = str(exc).splitlines()
+        raise DataError(f"{where}: field model_args: {' '.join(first[1:3]) or exc}") from None
+    net = build_model(args.model_copy(update={"backbone_weights": None}))
     try:
         net.load_state_dict(checkpoint["model"])
     except (KeyError, RuntimeError) as exc:

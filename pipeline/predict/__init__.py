@@ -11,7 +11,7 @@ Notebook use::
     photo = model.read("big.jpg", box=None)            # decoded at 1/f: what the crop needs
     result = model.predict([photo], ["car"])           # same outputs, maps at 1/f (map_scale)
 
-Cropping follows :mod:`pipeline.data.pascal3d` (the rule prepare uses): a square window of
+Cropping follows :mod:`pipeline.ops.crop` (the rule prepare uses): a square window of
 side ``round(enlarge * max(w, h))`` around the box centre, zero padded where it leaves the
 image, resized to the model's image size (area averaging when shrinking, bilinear when
 enlarging). Without a box the window is the square of side ``max(H, W)`` around the image
@@ -51,8 +51,9 @@ Outputs per image ``i`` of category ``z`` (``k_z`` local keypoints, hull order):
   and ``p_value[i]`` those on the map grid, float32, computed when indexed (not stored: a
   full-resolution float map of a large photo would be 4 bytes per source pixel).
 
-Modules: :mod:`~pipeline.predict.decode` (headers, the pixel limit, reduced decoding),
-:mod:`~pipeline.predict.crop` (windows, area crops, maps back to source pixels),
+Modules: :mod:`~pipeline.predict.decode` (headers, the pixel limit, reduced decoding, on
+:mod:`pipeline.ops.image_io`), :mod:`~pipeline.predict.crop` (the window of a box; the area
+crops and maps back to source pixels are :mod:`pipeline.ops.crop`),
 :mod:`~pipeline.predict.predictor` (:func:`load_model`, :class:`PPHPredictor`) and
 :mod:`~pipeline.predict.table` (records and the Parquet table); the picture is
 :mod:`pipeline.report.prediction`.
@@ -60,8 +61,8 @@ Modules: :mod:`~pipeline.predict.decode` (headers, the pixel limit, reduced deco
 
 from __future__ import annotations
 
-from pipeline.data.pascal3d import MAX_CROP_RATIO
-from pipeline.predict.crop import area_crop, map_shape, segmentation_to_source, window_for
+from pipeline.ops.crop import MAX_CROP_RATIO, area_crop, map_shape, segmentation_to_source
+from pipeline.predict.crop import window_for
 from pipeline.predict.decode import (
     DECODE_OVERSAMPLE,
     IMAGE_SUFFIXES,

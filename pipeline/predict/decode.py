@@ -6,7 +6,8 @@ decoding, and decoding at 1/f of the resolution (OpenCV's reduced modes) where t
 :func:`decode_for` decodes a file at the largest reduction that leaves its crop
 :data:`DECODE_OVERSAMPLE` times the model's input (:func:`reduction_factor`) and returns a
 :class:`DecodedImage` that knows which source pixels each decoded pixel covers.
-:func:`read_image` decodes at full size; :func:`as_rgb` normalises in-memory arrays.
+:func:`read_image` decodes at full size; :func:`as_rgb` normalises in-memory arrays. The
+OpenCV calls themselves are :mod:`pipeline.ops.image_io`'s, shared with the data readers.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import cv2
 import numpy as np
 
 from pipeline.errors import DataError
+from pipeline.ops.image_io import bgr_to_rgb, imdecode
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
 
@@ -172,11 +174,11 @@ def _decode_rgb(
     way (``(H // f, W // f)``, the ``"uniform"`` grid of :class:`DecodedImage`).
     """
     step = factor if jpeg else min(factor, 2)
-    img = _decode(raw, _GREY_FLAGS[step]) if grey else None
+    img = imdecode(raw, _GREY_FLAGS[step]) if grey else None
     if img is None or img.ndim != 2:
-        img = _decode(raw, _COLOUR_FLAGS[step])  # grey, RGBA, 16-bit files come out 8-bit BGR
+        img = imdecode(raw, _COLOUR_FLAGS[step])  # grey, RGBA, 16-bit files come out 8-bit BGR
     if img is None:
-        unchanged = _decode(raw, cv2.IMREAD_UNCHANGED)  # decodes float TIFFs, which COLOR does not
+        unchanged = imdecode(raw, cv2.IMREAD_UNCHANGED)  # decodes float TIFFs, which COLOR does not
         why = "not a readable image (corrupt or not an image file)"
         if unchanged is not None and unchanged.dtype not in (np.uint8, np.uint16):
             why = f"{unchanged.dtype} pixels are not supported; expected an 8- or 16-bit image"
@@ -185,9 +187,7 @@ def _decode_rgb(
         k = factor // step
         size = (max(1, img.shape[1] // k), max(1, img.shape[0] // k))
         img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
-    if img.ndim == 2:
-        return np.repeat(img[..., None], 3, axis=2)
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB, dst=img)  # in place: no second full-size copy
+    return bgr_to_rgb(img)  # a colour image in place: no second full-size copy
 
 
 def read_image(path: str | Path, max_pixels: int | None = MAX_PIXELS) -> np.ndarray:
@@ -198,19 +198,6 @@ def read_image(path: str | Path, max_pixels: int | None = MAX_PIXELS) -> np.ndar
     more than ``max_pixels`` pixels by its header (checked before decoding; None: no limit).
     """
     return decode_for(path, None, 1, max_pixels).pixels
-
-
-def _decode(raw: np.ndarray, flags: int) -> np.ndarray | None:
-    """``cv2.imdecode`` without its log lines; None for nothing decoded."""
-    level = cv2.utils.logging.getLogLevel()
-    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
-    try:
-        img = cv2.imdecode(raw, flags) if raw.size else None
-    except cv2.error:
-        img = None
-    finally:
-        cv2.utils.logging.setLogLevel(level)
-    return img if img is not None and img.size else None
 
 
 Grid = Literal["block", "uniform"]

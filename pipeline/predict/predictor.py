@@ -12,10 +12,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from pipeline.data.pascal3d import (
-    CropWindow,
-    crop_image,
-)
 from pipeline.errors import DataError, UserError
 from pipeline.eval.evaluation import keypoints_px
 from pipeline.hulls import HullSet, load_hulls
@@ -23,7 +19,14 @@ from pipeline.nets import PPHNet
 from pipeline.nets.checkpoint import load_checkpoint, net_from_checkpoint
 from pipeline.nets.inference import predict as net_predict
 from pipeline.ops.coords import points3d_to_pixels
-from pipeline.predict.crop import area_crop, map_shape, segmentation_to_source, window_for
+from pipeline.ops.crop import (
+    CropWindow,
+    area_crop,
+    crop_image,
+    map_shape,
+    segmentation_to_source,
+)
+from pipeline.predict.crop import window_for
 from pipeline.predict.decode import (
     DECODE_OVERSAMPLE,
     MAX_PIXELS,

@@ -18,8 +18,8 @@ Modules, in pipeline order:
 
 Over a whole unlabeled set, for the stages: :mod:`~pipeline.pseudo.inference` (MC-dropout
 inference of a model, the ``infer`` rows), :mod:`~pipeline.pseudo.labelling` (``filter`` and
-``search``), :mod:`~pipeline.pseudo.quality` (their metrics) and :mod:`~pipeline.pseudo.io`
-(the artifacts).
+``search``), :mod:`~pipeline.pseudo.quality` (their metrics), :mod:`~pipeline.pseudo.io` (the
+artifacts' typed rows) and :mod:`~pipeline.pseudo.store` (their Parquet schemas, parts, shards).
 
 Import the submodules themselves (``from pipeline.pseudo.mc import mc_certainty``): this file
 imports nothing, so each stage depends on the modules it uses only.

@@ -2,7 +2,7 @@
 
 ``dvc diff`` says which files of ``data/<rK>/{filtered,targets}`` changed; this module says
 what changed inside them. A version is the pair of tables of one recursion, as read by
-:func:`pipeline.pseudo.io.read_artifact` (schema v2 or v3; see that module for the columns:
+:func:`pipeline.pseudo.store.read_artifact` (schema v2 or v3; see that module for the columns:
 v3 adds ``image_digest``, which is not compared). Samples are matched by ``sample_id``; a
 sample's category is its ``category`` column. Every count below is given overall and per category.
 
@@ -57,7 +57,7 @@ from pipeline import UNCERTAIN
 from pipeline.data.parquet import check_columns
 from pipeline.data.png import decode_png
 from pipeline.errors import DataError, UserError
-from pipeline.pseudo.io import V2_SCHEMAS
+from pipeline.pseudo.store import V2_SCHEMAS
 
 JSON_SCHEMA = "pph.labels_diff"
 JSON_VERSION = 1

@@ -1,112 +1,57 @@
-"""Parquet artifacts of a recursion's pseudo-labelling (``data/<rK>/{mc,filtered,targets}/``).
+"""Typed access to the pseudo-label artifacts of a recursion (``data/<rK>/{mc,filtered,targets}/``).
 
-Each artifact is a directory of Parquet parts ``part-00000.parquet``, ... (one per shard;
-a single-process run writes one part), rows sorted by ``sample_id`` within the merged
-dataset. Keypoint arrays are the sample's category-local keypoints, flattened row-major,
-in pixels; maps are PNG (lossless); p-values are float16 bytes.
-
-Every row carries ``image_digest``, the digest of the sample's prepared image
-(:func:`pipeline.data.prepared.image_digests`): the readers refuse a row whose image is not the
-one of the prepared data they are given (a sample id names a category's n-th sample whatever
-the data settings, so an artifact of one data preparation would otherwise pass for another's).
-
-``mc`` (stage ``infer``): sample_id, category, image_digest, keypoints_2d (k_z*2),
-keypoints_3d (k_z*3), labels_png (most probable class M by mean softmax), certain_png (1 where
-Welch p < alpha), p_value_f16 (H*W float16 little-endian), mean_prob_png (mean softmax of M,
-x255).
-
-``filtered`` (stage ``filter``): sample_id, category, image_digest, pseudo_label_png (255
-uncertain), search_label_png (the same before plane agreement: what the search scores against),
-direction (int8: +1 predicted depth, -1 reversed), plane_visible (s_z bools), agreement
-(2 floats: predicted, reversed).
-
-``targets`` (stage ``search``): sample_id, category, image_digest, targets_2d (k_z*2 pixels),
-chosen_plane (k_z int16, local plane index or -1), chosen_candidate (k_z int16; 0 = the
-reference map, -1 none), iou (k_z float32, NaN none), moved (k_z bools).
-
-Typed access, one pair per artifact: :func:`write_mc` / :func:`read_mc` (:class:`MCRows`),
+One pair per artifact: :func:`write_mc` / :func:`read_mc` (:class:`MCRows`),
 :func:`write_filtered` / :func:`read_filtered` (:class:`FilteredRows`), :func:`write_targets` /
 :func:`read_targets` (:class:`TargetRows`). A writer takes rows in any order and the prepared
 data they were made from, and writes the artifact (or, given a staged
 :class:`~pipeline.runtime.distributed.Shard`, its part); a reader returns the rows of a
 :class:`~pipeline.data.prepared.PreparedData`'s samples, in its order, and writing what it read
-gives the same bytes. All kinds share one schema version (:data:`VERSION`).
+gives the same bytes. The columns, the schema version, the Parquet parts and the shards are
+:mod:`pipeline.pseudo.store`'s; :func:`~pipeline.pseudo.store.read_artifact` (the raw tables)
+and :func:`~pipeline.pseudo.store.merge_shards` (a sharded stage's last step) are importable from
+here too.
 
-Shards (see :mod:`pipeline.runtime.distributed`). A sharded stage never writes into the artifact
-directory ``<dir>/<name>``: shard ``I`` of ``N`` writes ``part-0000I.parquet`` (atomically) into the
-staging directory ``<dir>/.<name>.tmp-shards/`` (ignored by DVC through the ``.*.tmp-*`` pattern of
-``.dvcignore``), with ``pph.extra.shard = {index, count, key}``. The merge (:func:`merge_shards`)
-checks that parts ``0..N-1`` are all there with the same count and run key, concatenates them, sorts
-by ``sample_id``, drops the ``shard`` entry and writes the one part ``part-00000.parquet`` of the
-artifact through :func:`pipeline.runtime.atomic.atomic_dir` (so the output path only ever holds a
-complete artifact), byte-identical to a single-process run, then removes the staging directory.
+Every row carries ``image_digest``, the digest of the sample's prepared image
+(:func:`pipeline.data.prepared.image_digests`): the readers refuse a row whose image is not the
+one of the prepared data they are given (a sample id names a category's n-th sample whatever
+the data settings, so an artifact of one data preparation would otherwise pass for another's).
 """
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
 
-from pipeline.data.parquet import check_columns, read_table, write_table
 from pipeline.data.png import decode_png, encode_png
 from pipeline.data.prepared import PreparedData, image_digests
 from pipeline.errors import DataError
 from pipeline.hulls import HullSet
-from pipeline.runtime.atomic import atomic_dir
+from pipeline.pseudo.store import SCHEMAS, merge_shards, read_artifact, write_artifact
 
 if TYPE_CHECKING:
     from pipeline.runtime.distributed import Shard
 
-MC_SCHEMA = pa.schema(
-    [
-        ("sample_id", pa.string()),
-        ("category", pa.string()),
-        ("image_digest", pa.string()),
-        ("keypoints_2d", pa.list_(pa.float32())),
-        ("keypoints_3d", pa.list_(pa.float32())),
-        ("labels_png", pa.binary()),
-        ("certain_png", pa.binary()),
-        ("p_value_f16", pa.binary()),
-        ("mean_prob_png", pa.binary()),
-    ]
-)
-FILTERED_SCHEMA = pa.schema(
-    [
-        ("sample_id", pa.string()),
-        ("category", pa.string()),
-        ("image_digest", pa.string()),
-        ("pseudo_label_png", pa.binary()),
-        ("search_label_png", pa.binary()),
-        ("direction", pa.int8()),
-        ("plane_visible", pa.list_(pa.bool_())),
-        ("agreement", pa.list_(pa.float32())),
-    ]
-)
-TARGETS_SCHEMA = pa.schema(
-    [
-        ("sample_id", pa.string()),
-        ("category", pa.string()),
-        ("image_digest", pa.string()),
-        ("targets_2d", pa.list_(pa.float32())),
-        ("chosen_plane", pa.list_(pa.int16())),
-        ("chosen_candidate", pa.list_(pa.int16())),
-        ("iou", pa.list_(pa.float32())),
-        ("moved", pa.list_(pa.bool_())),
-    ]
-)
-SCHEMAS = {"mc": MC_SCHEMA, "filtered": FILTERED_SCHEMA, "targets": TARGETS_SCHEMA}
-VERSION = 3  # v2: filtered gained search_label_png; v3: every kind gained image_digest
-OLDEST_READABLE = 2  # read_artifact(oldest=...): what pph labels diff still compares
-#: The columns of each kind at schema v2 (before image_digest).
-V2_SCHEMAS = {
-    kind: pa.schema([f for f in schema if f.name != "image_digest"])
-    for kind, schema in SCHEMAS.items()
-}
+__all__ = [
+    "FILTERED_MAPS",
+    "FilteredRows",
+    "MCRows",
+    "TargetRows",
+    "align",
+    "decode_maps",
+    "local_to_global",
+    "merge_shards",
+    "read_artifact",
+    "read_filtered",
+    "read_mc",
+    "read_pseudo_for_training",
+    "read_targets",
+    "write_filtered",
+    "write_mc",
+    "write_targets",
+]
 
 
 class MCRows(NamedTuple):
@@ -144,108 +89,6 @@ class TargetRows(NamedTuple):
     chosen_candidate: list[np.ndarray]  # N arrays (k_z,) int16: 0 reference map, -1 none
     iou: list[np.ndarray]  # N arrays (k_z,) float32, NaN none
     moved: list[np.ndarray]  # N arrays (k_z,) bool
-
-
-def part_name(shard: int) -> str:
-    return f"part-{shard:05d}.parquet"
-
-
-def write_part(
-    directory: Path, kind: str, columns: dict[str, list], extra: dict, shard: int = 0
-) -> Path:
-    """Write one part of artifact ``kind`` (rows sorted by sample_id)."""
-    schema = SCHEMAS[kind]
-    order = np.argsort(np.asarray(columns["sample_id"], dtype=object), kind="stable")
-    arrays = [pa.array([columns[f.name][i] for i in order], type=f.type) for f in schema]
-    path = Path(directory) / part_name(shard)
-    write_table(path, pa.Table.from_arrays(arrays, schema=schema), kind, VERSION, extra)
-    return path
-
-
-def read_artifact(directory: Path, kind: str, oldest: int = VERSION) -> tuple[pa.Table, dict]:
-    """All parts of an artifact directory, concatenated and sorted by sample_id. ``oldest``:
-    the oldest schema version accepted (:data:`OLDEST_READABLE` at most); a v2 part has the
-    columns of :data:`V2_SCHEMAS` (no ``image_digest``)."""
-    directory = Path(directory)
-    if not directory.is_dir():
-        raise DataError(f"{directory}: artifact directory not found (run the stage that writes it)")
-    parts = sorted(directory.glob("part-*.parquet"))
-    if not parts:
-        raise DataError(f"{directory}: no part-*.parquet files")
-    if not OLDEST_READABLE <= oldest <= VERSION:
-        raise ValueError(f"read_artifact: oldest {oldest} not in {OLDEST_READABLE}..{VERSION}")
-    tables, extra = [], {}
-    for path in parts:
-        table, extra = read_table(path, kind, tuple(range(oldest, VERSION + 1)))
-        version = int(table.schema.metadata[b"pph.schema_version"])
-        schema = SCHEMAS[kind] if version == VERSION else V2_SCHEMAS[kind]
-        check_columns(table, schema, str(path))
-        tables.append(table.select(schema.names))
-    if len({tuple(t.schema.names) for t in tables}) > 1:
-        raise DataError(f"{directory}: parts of different schema versions (expected one run's "
-                        "parts); re-run the stage that writes it")
-    table = pa.concat_tables(tables)
-    order = pc.sort_indices(table, [("sample_id", "ascending")])
-    return table.take(order), extra
-
-
-def staging_dir(out: Path) -> Path:
-    """Where the shards of artifact ``out`` are staged before the merge."""
-    out = Path(out)
-    return out.with_name(f".{out.name}.tmp-shards")
-
-
-def write_shard(
-    out: Path, kind: str, columns: dict[str, list], extra: dict, index: int, count: int, key: str
-) -> Path:
-    """Write shard ``index`` of ``count`` of artifact ``out`` into its staging directory."""
-    staging = staging_dir(out)
-    staging.mkdir(parents=True, exist_ok=True)
-    shard = {"index": int(index), "count": int(count), "key": key}
-    return write_part(staging, kind, columns, {**extra, "shard": shard}, shard=index)
-
-
-def merge_shards(out: Path, kind: str, count: int, key: str) -> Path:
-    """Merge the ``count`` staged shards of ``out`` into the artifact directory ``out``.
-
-    Raises DataError naming the staging directory when a shard is missing or was written by
-    another run (other shard count, config or inputs). Returns ``out``.
-    """
-    out = Path(out)
-    staging = staging_dir(out)
-    tables, extras = [], []
-    for i in range(count):
-        path = staging / part_name(i)
-        if not path.is_file():
-            raise DataError(
-                f"{staging}: shard {i} of {count} missing ({path.name}); run "
-                f"--shard-index {i} --shard-count {count} first"
-            )
-        table, extra = read_table(path, kind, VERSION, SCHEMAS[kind])
-        shard = extra.pop("shard", None) or {}
-        if shard.get("count") != count or shard.get("index") != i:
-            raise DataError(
-                f"{path}: field pph.extra.shard: written as shard "
-                f"{shard.get('index')} of {shard.get('count')}, expected {i} of "
-                f"{count}"
-            )
-        if shard.get("key") != key:
-            raise DataError(
-                f"{path}: field pph.extra.shard.key: from another run (config or "
-                f"inputs changed); re-run shard {i}"
-            )
-        tables.append(table.select(SCHEMAS[kind].names))
-        extras.append(extra)
-    if any(e != extras[0] for e in extras):
-        raise DataError(f"{staging}: shards disagree on their metadata; re-run every shard")
-    table = pa.concat_tables(tables)
-    cols = {name: table.column(name).to_pylist() for name in table.schema.names}
-    if len(set(cols["sample_id"])) != len(cols["sample_id"]):
-        raise DataError(f"{staging}: field sample_id: a sample is in two shards")
-    with atomic_dir(out) as tmp:
-        write_part(tmp, kind, cols, extras[0], shard=0)
-    shutil.rmtree(staging, ignore_errors=True)
-    return out
 
 
 def align(table: pa.Table, data: PreparedData, directory: Path) -> np.ndarray:
@@ -321,16 +164,6 @@ def decode_maps(values: list, data: PreparedData, column: str, directory: Path) 
     )
 
 
-def _write(out: Path, kind: str, columns: dict[str, list], extra: dict,
-           shard: Shard | None) -> Path:
-    """Artifact ``out`` (``shard`` None or a single process), else ``shard``'s staged part."""
-    if shard is None or shard.single:
-        with atomic_dir(out) as tmp:
-            write_part(tmp, kind, columns, extra)
-        return Path(out)
-    return write_shard(out, kind, columns, extra, shard.index, shard.count, shard.key)
-
-
 def _aligned_columns(
     directory: Path, kind: str, data: PreparedData, names: tuple[str, ...] | None = None
 ) -> dict[str, list]:
@@ -375,7 +208,7 @@ def write_mc(out: Path, rows: MCRows, data: PreparedData, extra: dict,
         "p_value_f16": [p.astype("<f2").tobytes() for p in rows.p_value],
         "mean_prob_png": [encode_png(np.round(m * 255).astype(np.uint8)) for m in rows.mean_prob],
     }
-    return _write(out, "mc", columns, extra, shard)
+    return write_artifact(out, "mc", columns, extra, shard)
 
 
 def read_mc(
@@ -428,7 +261,7 @@ def write_filtered(out: Path, rows: FilteredRows, data: PreparedData, extra: dic
         "plane_visible": [v.tolist() for v in rows.plane_visible],
         "agreement": [a.tolist() for a in rows.agreement],
     }
-    return _write(out, "filtered", columns, extra, shard)
+    return write_artifact(out, "filtered", columns, extra, shard)
 
 
 FILTERED_MAPS = {"pseudo_labels": "pseudo_label_png", "search_labels": "search_label_png"}
@@ -478,7 +311,7 @@ def write_targets(out: Path, rows: TargetRows, data: PreparedData, extra: dict,
         "iou": [c.astype(np.float32) for c in rows.iou],
         "moved": [m.tolist() for m in rows.moved],
     }
-    return _write(out, "targets", columns, extra, shard)
+    return write_artifact(out, "targets", columns, extra, shard)
 
 
 def read_targets(directory: Path, data: PreparedData, hulls: HullSet) -> TargetRows:

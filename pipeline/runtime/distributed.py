@@ -37,7 +37,7 @@ batches, assigned whole to shards, so a batch's tensors (and their floats) are t
 run. Random draws are keyed by the sample (search noise from ``(seed, sample_id)``) or by the
 global batch number (MC-dropout masks from ``(seed, batch)``), never by the shard, so a
 sample's result is the same whichever shard processes it, and the merged artifact is
-byte-identical to a single-process one (:func:`pipeline.pseudo.io.merge_shards`).
+byte-identical to a single-process one (:func:`pipeline.pseudo.store.merge_shards`).
 :func:`run_sharded` is the one sequence of these stages (single process, shard, merge,
 torchrun barriers).
 """
@@ -317,7 +317,7 @@ def run_key(stage: str, config: dict, inputs: list[Path], **facts: Any) -> str:
 
 
 def run_sharded(
-    options: ShardOptions | tuple[int | None, int | None, bool],
+    options: ShardOptions,
     key: str,
     part: Callable[[Shard], None],
     merge: Callable[[Shard], None],
@@ -333,7 +333,7 @@ def run_sharded(
     here and used only for these barriers, whatever device the stage computes on).
     """
     env = from_env()
-    shard = resolve_shard(ShardOptions(*options), env, key)  # options: or a plain 3-tuple
+    shard = resolve_shard(options, env, key)
     init(env, "cpu")
     try:
         if not shard.merge_only:

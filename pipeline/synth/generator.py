@@ -24,88 +24,18 @@ Conventions (they hold for every function in this module):
 
 from __future__ import annotations
 
-import dataclasses
 import zlib
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
 
+from pipeline.args.synth import SynthConfig
 from pipeline.ops.raster import render_planar_maps
 from pipeline.synth import appearance, camera, templates
 
 __all__ = ["SynthConfig", "SynthSamples", "generate", "generate_mixed", "visibility_from_depth"]
-
-
-@dataclass(frozen=True)
-class SynthConfig:
-    """Every knob of the generator. Angles in degrees, sizes as fractions of the image side."""
-
-    image_size: int = 64  # square images, pixels
-    elevation_range: tuple[float, float] = (0.0, 40.0)  # camera elevation above the object
-    max_tilt: float = 10.0  # in-plane rotation uniform in [-max_tilt, max_tilt]
-    fill_range: tuple[float, float] = (0.55, 0.85)  # larger keypoint-box side / image side
-    translation_jitter: float = 0.08  # box centre offset, uniform +- this * image side
-    truncation_prob: float = 0.1  # probability of pushing the object partly off the image
-    truncation_range: tuple[float, float] = (0.15, 0.4)  # fraction of the box pushed off
-    shape_scale: float = 1.0  # std of the shape coefficients (0: the templates)
-    colour_jitter: float = 0.1  # per-instance multiplicative colour jitter (std)
-    light_jitter: float = 0.35  # per-image jitter of the light direction
-    noise_std_range: tuple[float, float] = (1.0, 5.0)  # Gaussian pixel noise, 0..255 levels
-    blur_sigma_range: tuple[float, float] = (0.35, 0.8)  # Gaussian blur sigma, pixels
-    visibility_tol: float = 1.0  # depth tolerance of the visibility test, pixel units
-    chunk_size: int = 256  # samples generated per vectorised chunk
-
-    def __post_init__(self) -> None:
-        def fail(field: str, expected: str) -> None:
-            raise ValueError(
-                f"SynthConfig.{field}: expected {expected}, got {getattr(self, field)!r}")
-
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if f.type == "int":
-                if isinstance(value, bool) or not isinstance(value, int | np.integer):
-                    fail(f.name, "an integer")
-            elif f.type == "float":
-                if isinstance(value, bool) or not isinstance(value, int | float | np.number):
-                    fail(f.name, "a number")
-                if not np.isfinite(value) or value < 0:
-                    fail(f.name, "a finite number >= 0")
-            else:  # tuple[float, float]
-                if (not isinstance(value, tuple) or len(value) != 2
-                        or not all(isinstance(x, int | float) and not isinstance(x, bool)
-                                   for x in value)
-                        or not all(np.isfinite(value)) or value[0] > value[1]):
-                    fail(f.name, "a pair (low, high) of finite numbers with low <= high")
-        if not 8 <= self.image_size <= 4096:
-            fail("image_size", "an integer in [8, 4096]")
-        if not 1 <= self.chunk_size:
-            fail("chunk_size", "an integer >= 1")
-        if not -90.0 <= self.elevation_range[0] <= self.elevation_range[1] <= 90.0:
-            fail("elevation_range", "degrees within [-90, 90]")
-        if self.truncation_prob > 1:
-            fail("truncation_prob", "a probability in [0, 1]")
-        if not (0 < self.fill_range[0] and self.fill_range[1] <= 4):
-            fail("fill_range", "fractions in (0, 4]")
-        if not (0 <= self.truncation_range[0] and self.truncation_range[1] < 1):
-            fail("truncation_range", "fractions in [0, 1)")
-        if self.noise_std_range[0] < 0 or self.blur_sigma_range[0] < 0:
-            fail("noise_std_range" if self.noise_std_range[0] < 0 else "blur_sigma_range",
-                 "non-negative values")
-
-    @classmethod
-    def from_dict(cls, values: Mapping[str, Any]) -> SynthConfig:
-        """Config from a mapping (e.g. a params.yaml section); unknown keys are an error,
-        lists become tuples."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - names)
-        if unknown:
-            raise ValueError(
-                f"SynthConfig: unknown key(s) {', '.join(unknown)}; "
-                f"expected a subset of {', '.join(sorted(names))}")
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
 
 
 class SynthSamples(NamedTuple):

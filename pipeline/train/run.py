@@ -192,7 +192,7 @@ def train_recursion(
                 resume_path,
                 {
                     "fingerprint": key,
-                    "model_args": dataclasses.asdict(model_args),
+                    "model_args": model_args.model_dump(),
                     "epoch": epoch + 1,
                     "logs": rows,
                     "model": model.state_dict(),
@@ -227,7 +227,7 @@ def train_recursion(
         save_checkpoint(
             model_path,
             {
-                "model_args": dataclasses.asdict(model_args),
+                "model_args": model_args.model_dump(),
                 "config": config,
                 "recursion": recursion,
                 "epochs": train_args.epochs,

@@ -17,7 +17,7 @@ from typing import Any, NamedTuple
 from pipeline.errors import UserError
 from pipeline.report.seeds import LEVER_SEED, SELF_TRAINING_SEED
 from pipeline.report.study import RunSpec
-from pph.config import _flatten as flatten_params  # dotted leaves, lists as values
+from pph.config import flatten as flatten_params  # dotted leaves, lists as values
 from pph.config import load_config, profile_overrides, read_yaml
 from pph.tools.profile import hydra_value
 

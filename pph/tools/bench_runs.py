@@ -32,7 +32,7 @@ import yaml
 
 from pipeline.errors import UserError
 from pipeline.report.study import RunSpec, curves
-from pph.config import _flatten as flatten_params  # dotted leaves, lists as values
+from pph.config import flatten as flatten_params  # dotted leaves, lists as values
 from pph.config import parse_override
 from pph.tools.bench_plan import Plan, exp_settings, load_plan
 

@@ -21,7 +21,7 @@ import typer
 
 from pipeline.errors import DataError, UserError
 from pipeline.pseudo.diff import LabelsVersion, as_dict, diff_labels, format_table
-from pipeline.pseudo.io import OLDEST_READABLE, read_artifact
+from pipeline.pseudo.store import OLDEST_READABLE, read_artifact
 from pph.options import user_errors
 
 app = typer.Typer(no_args_is_help=True)
