@@ -51,6 +51,7 @@ stages:
       - ${data.pascal3d.train_json}
       - ${data.pascal3d.val_json}
       - ${data.pascal3d.image_root}
+      - ${data.extra_labeled}
     params:
       - data
     outs:

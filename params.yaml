@@ -13,6 +13,9 @@ data:
   n_train_per_category: 200
   n_test_per_category: 60
   labeled_fraction: 0.1      # in (0, 1]; chosen per category, nested across fractions
+  extra_labeled: data/README.md  # none (the stand-in DVC can track); or a CSV whose
+                             # sample_id column names training samples labeled too
+                             # (pph suggest's suggested.csv: README "Which images to label next")
   seed: 0
   synth:                     # procedural generator (pipeline.synth.SynthConfig)
     elevation_range: [0.0, 40.0]   # camera elevation, degrees

@@ -34,6 +34,7 @@ COMMANDS = {
     "benchmark": "pph.tools.benchmark",
     "reproduce": "pph.tools.reproduce",
     "predict": "pph.tools.predict",
+    "suggest": "pph.tools.suggest",
 }
 
 

@@ -220,8 +220,6 @@ def flatten(tree: dict, prefix: str = "") -> list[tuple[str, Any]]:
     return out
 
 
-_flatten = flatten  # the name pph.tools.benchmark imports
-
 
 def profile_overrides(name: str, directory: Path = PROFILES_DIR) -> list[tuple[str, Any]]:
     """The dotted ``(key, value)`` pairs of ``profiles/<name>.yaml`` (empty for ``default``)."""

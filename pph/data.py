@@ -11,6 +11,11 @@ from pipeline.errors import UserError
 from pipeline.hulls import HullSet, UnknownCategoryError, load_hulls
 from pph.config import Config
 
+# What params.yaml gives the PASCAL3D+ paths while the source is synthetic, and
+# data.extra_labeled while no samples are added: DVC stops on a dependency that does not
+# exist, and this file always does (docs/pascal3d.md).
+NO_RAW_INPUT = "data/README.md"
+
 
 def build_hulls(data: DataSection) -> HullSet:
     """The hull set ``data.hulls`` names, restricted to ``data.categories`` when given."""

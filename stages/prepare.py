@@ -9,7 +9,7 @@ import typer
 
 from pipeline.errors import UserError
 from pph import options as opt
-from pph.data import build_hulls, synth_config
+from pph.data import NO_RAW_INPUT, build_hulls, synth_config
 
 # The params that name files prepare reads. dvc.yaml lists each (``${data.hulls}``, ...) as a
 # dependency of prepare, so editing the data re-runs it (tests/test_dvc_deps.py checks this).
@@ -18,10 +18,8 @@ RAW_INPUT_PARAMS = (
     "data.pascal3d.train_json",
     "data.pascal3d.val_json",
     "data.pascal3d.image_root",
+    "data.extra_labeled",
 )
-# What params.yaml gives the PASCAL3D+ paths while the source is synthetic: DVC stops on a
-# dependency that does not exist, and this file always does (docs/pascal3d.md).
-NO_RAW_INPUT = "data/README.md"
 
 
 @opt.user_errors
@@ -32,6 +30,7 @@ def command(
 ) -> None:
     """Generate (synthetic) or convert (pascal3d) the dataset into the prepared schema."""
     from pipeline.data.dataset import Pascal3DSource, SyntheticSource, prepare_dataset
+    from pipeline.data.extra_labels import read_extra_labeled
 
     cfg = opt.config_from(params, set_)
     data = cfg.data
@@ -57,10 +56,14 @@ def command(
             p3d.bbox_enlarge,
             p3d.missing_images,
         )
+    extra = (frozenset() if data.extra_labeled == NO_RAW_INPUT
+             else read_extra_labeled(data.extra_labeled))
     summary = prepare_dataset(
-        out, build_hulls(data), data.image_size, source, data.labeled_fraction, data.seed
+        out, build_hulls(data), data.image_size, source, data.labeled_fraction, data.seed,
+        extra_labeled=extra, extra_source=data.extra_labeled,
     )
+    added = (f", {summary.n_extra} of them added by {data.extra_labeled}" if extra else "")
     typer.echo(
-        f"prepared {summary.n_train} train ({summary.n_labeled} labeled) and "
+        f"prepared {summary.n_train} train ({summary.n_labeled} labeled{added}) and "
         f"{summary.n_test} test samples in {out}"
     )

@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_the_shipped_plan_expands_its_seeds_and_anchors():
     loaded = load_plan(ROOT / PLAN)
     specs = {s.name: s for s in loaded.experiments}
-    assert len(specs) == len(loaded.experiments) == 31
+    assert len(specs) == len(loaded.experiments) == 39
     assert loaded.profile == "benchmark" and loaded.reference == "bench-f10"
     # seed: K sets the four seed keys after the experiment's own keys
     assert specs["bench-no-search-seed1"].overrides == (
@@ -39,6 +39,11 @@ def test_the_shipped_plan_expands_its_seeds_and_anchors():
             base = specs[s.repeats]
             assert s.overrides == (*base.overrides, *(f"{k}={s.seed}" for k in SEED_KEYS))
     assert specs["bench-f100"].targets == ("evaluate_r0",)
+    # the label-choice arms: the 10 % budget for recursion 0, their seed's committed CSV
+    arm = specs["bench-suggest-seed1"]
+    assert arm.overrides[:2] == ("train.epochs=20", "data.extra_labeled="
+                                 "reports/benchmark/suggest/seed1/suggested.csv")
+    assert arm.overrides[2:] == tuple(f"{k}=1" for k in SEED_KEYS)
 
 
 def test_plan_prints_two_lines_per_experiment_and_valid_dvc_lines():

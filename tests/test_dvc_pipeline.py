@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 import fixtures_pascal3d as F
+import pandas as pd
 import pytest
 from defaults import committed_params
 
@@ -260,3 +261,17 @@ def test_editing_raw_data_marks_prepare_stale(p3d_repo, raw):
     assert [p for p in changed if raw.startswith(p)], changed  # the file, or the image root
     assert "Running stage 'prepare'" in dry and "didn't change" not in dry
     assert stale_stages(p3d_repo, "prepare") == set()
+
+
+def test_suggest_ranks_an_experiment_as_it_ranks_the_workspace(repo, tmp_path):
+    """``pph suggest --rev NAME`` reads the experiment's params and artifacts through DVC: the
+    same ranking as the workspace that the experiment left behind."""
+    name = dvc("exp", "list", "--name-only", cwd=repo).stdout.split()[-1]
+    here, there = tmp_path / "workspace", tmp_path / "experiment"
+    sh(sys.executable, "-m", "pph", "suggest", "-r", "r3", "--count", "5", "--out", str(here),
+       cwd=repo)
+    sh(sys.executable, "-m", "pph", "suggest", "-r", "r3", "--count", "5", "--rev", name,
+       "--out", str(there), cwd=repo)
+    a, b = (pd.read_csv(d / "suggested.csv") for d in (here, there))
+    assert a.drop(columns="image").equals(b.drop(columns="image"))
+    assert b["image"].str.startswith(f"{name}:data/prepared/train.parquet#").all()

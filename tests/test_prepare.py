@@ -162,3 +162,44 @@ def test_a_profile_given_as_params_is_said_to_be_an_overlay(tmp_path):
     assert res.returncode == 2 and res.stderr.strip().count("\n") == 0, res.stderr
     assert "missing key" in res.stderr and "is a profile, an overlay on params.yaml" in res.stderr
     assert "make repro PROFILE=pascal3d" in res.stderr
+
+
+def test_extra_labeled_samples_join_the_labeled_set(prepared, tmp_path):
+    """data.extra_labeled: the named training samples are labeled, nothing else changes."""
+    hulls = load_hulls("synthetic")
+    base = load_prepared(prepared / "train.parquet", hulls)
+    unlabeled = [s for s, lab in zip(base.sample_ids, base.is_labeled, strict=True) if not lab]
+    picks = unlabeled[::7][:5]
+    listing = tmp_path / "suggested.csv"
+    listing.write_text("rank,sample_id,score\n" + "".join(
+        f"{i},{s},0.5\n" for i, s in enumerate(picks, 1)))
+    out = tmp_path / "with-extra"
+    res = prepare(out, "--set", f"data.extra_labeled={listing}")
+    assert res.returncode == 0, res.stderr
+    assert f"5 of them added by {listing}" in res.stdout
+    got = load_prepared(out / "train.parquet", hulls)
+    assert got.sample_ids == base.sample_ids
+    added = got.is_labeled & ~base.is_labeled
+    assert sorted(np.asarray(got.sample_ids)[added]) == sorted(picks)
+    assert (got.is_labeled >= base.is_labeled).all()
+    assert got.images.tobytes() == base.images.tobytes()
+    assert (out / "test.parquet").read_bytes() == (prepared / "test.parquet").read_bytes()
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("rank,id\n1,train/car/00001\n", "expected a CSV with a sample_id column"),
+        ("sample_id\ntrain/car/99999\n", "train/car/99999 is not a sample of the training split"),
+        ("sample_id\n\n,\n", "line 3: field sample_id: expected a sample id"),
+    ],
+)
+def test_a_bad_extra_labeled_file_is_one_line_and_writes_nothing(tmp_path, text, message):
+    listing = tmp_path / "extra.csv"
+    listing.write_text(text)
+    out = tmp_path / "prepared"
+    res = prepare(out, "--set", f"data.extra_labeled={listing}")
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(listing) in lines[0] and message in lines[0], res.stderr
+    assert not out.exists()

@@ -37,11 +37,14 @@ def test_readme_counts_the_goal_rows_the_report_marks():
 
 
 def test_readme_says_how_many_runs_the_report_holds():
+    from pipeline.report.label_choice import GROUPS
     from pph.tools.benchmark import plan
 
-    count = int(_found(r"from all (\d+) runs of the plan", README)[0])
-    assert count == len(plan()) == len(BENCHMARK["runs"])
-    assert "none is missing" in README and BENCHMARK["missing"] == []
+    found, planned = map(int, _found(r"from (\d+) runs of the plan's (\d+)", README))
+    assert found == len(BENCHMARK["runs"]) and planned == len(plan())
+    lacking = int(_found(r"the (\d+) it lacks are the label-choice measurement's", README)[0])
+    assert lacking == len(BENCHMARK["missing"]) == planned - found
+    assert {s.group for s in plan() if s.name in BENCHMARK["missing"]} <= set(GROUPS)
 
 
 def test_readme_headline_figures_are_the_seed_means():

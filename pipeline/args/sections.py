@@ -48,6 +48,9 @@ class DataSection(Section):
     n_train_per_category: int
     n_test_per_category: int
     labeled_fraction: Annotated[float, at.Gt(0), at.Le(1), Words("a value")]
+    # a CSV of training sample ids labeled too (pph suggest's suggested.csv); the stand-in
+    # data/README.md (pph.data.NO_RAW_INPUT): none
+    extra_labeled: str
     seed: Seed
     synth: SynthSection
     pascal3d: Pascal3DSection

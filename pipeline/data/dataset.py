@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
+from pipeline.data.extra_labels import ExtraLabels
 from pipeline.data.prepared import write_prepared
 from pipeline.errors import UserError
 from pipeline.hulls import HullSet
@@ -44,6 +45,7 @@ class PrepareSummary(NamedTuple):
     n_train: int
     n_labeled: int
     n_test: int
+    n_extra: int = 0  # labeled by data.extra_labeled (and not by the fraction already)
 
 
 def check_output_dir(out: Path) -> None:
@@ -67,9 +69,12 @@ def prepare_dataset(
     labeled_fraction: float,
     seed: int,
     progress: bool = True,
+    extra_labeled: frozenset[str] = frozenset(),
+    extra_source: str = "data.extra_labeled",
 ) -> PrepareSummary:
     """Write the train split (``labeled_fraction`` of each category labeled, drawn with
-    ``seed``) and the test split (all labeled) of ``source`` into ``out``."""
+    ``seed``, and the samples named in ``extra_labeled``, read from ``extra_source``) and the
+    test split (all labeled) of ``source`` into ``out``."""
     if not 0.0 < labeled_fraction <= 1.0:
         raise UserError(
             f"data.labeled_fraction: expected a value in (0, 1], got {labeled_fraction}"
@@ -110,7 +115,10 @@ def prepare_dataset(
         test = pascal3d_chunks(
             hulls, test_scan, image_size, source.bbox_enlarge, None, seed, progress
         )
+    extra = ExtraLabels(extra_labeled, extra_source)
+    if extra_labeled:
+        train = extra.apply(train)
     with atomic_dir(out) as tmp:
         n_train, n_labeled = write_prepared(tmp / "train.parquet", train, hulls, image_size, name)
         n_test, _ = write_prepared(tmp / "test.parquet", test, hulls, image_size, name)
-    return PrepareSummary(n_train, n_labeled, n_test)
+    return PrepareSummary(n_train, n_labeled, n_test, extra.added)

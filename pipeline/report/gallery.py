@@ -105,7 +105,8 @@ def tile_scale(size: int) -> int:
     return max(1, TILE // size)
 
 
-def _header(text: str, width: int, height: int = 24) -> np.ndarray:
+def header_strip(text: str, width: int, height: int = 24) -> np.ndarray:
+    """A dark strip ``width`` wide with ``text`` in white: a header above tiles."""
     tile = np.full((height, width, 3), 40, np.uint8)
     cv2.putText(tile, text, (5, height - 7), FONT, TEXT_SCALE, TEXT_COLOUR, 1, cv2.LINE_AA)
     return tile
@@ -115,7 +116,7 @@ def _rows(tiles: list[list[np.ndarray]], headers: Sequence[str]) -> np.ndarray:
     """A header strip above a grid of equally sized tiles, ``len(headers)`` per row, and the
     :data:`LEGEND` of their marks below."""
     width = tiles[0][0].shape[1]
-    heads = grid([_header(h, width) for h in headers], columns=len(headers))
+    heads = grid([header_strip(h, width) for h in headers], columns=len(headers))
     body = grid([t for row in tiles for t in row], columns=len(headers))
     return np.concatenate([heads[:-2], body, legend_strip(body.shape[1], LEGEND)], axis=0)
 

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from pipeline.errors import UserError
+from pipeline.report.label_choice import GROUPS as LABEL_CHOICE_GROUPS
 from pipeline.report.seeds import LEVER_SEED, SELF_TRAINING_SEED
 from pipeline.report.study import RunSpec
 from pph.config import flatten as flatten_params  # dotted leaves, lists as values
@@ -22,7 +23,8 @@ from pph.config import load_config, profile_overrides, read_yaml
 from pph.tools.profile import hydra_value
 
 PLAN = Path("reports/benchmark/plan.yaml")
-GROUPS = ("fraction", "ablation", "seed", "training", SELF_TRAINING_SEED, LEVER_SEED)
+GROUPS = ("fraction", "ablation", "seed", "training", SELF_TRAINING_SEED, LEVER_SEED,
+          *LABEL_CHOICE_GROUPS)
 SEED_KEYS = ("data.seed", "train.seed", "infer.seed", "search.seed")  # what ``seed: K`` sets
 TOP_FIELDS = ("profile", "ablation_fraction", "reference", "self_training", "r0_epochs",
               "experiments")

@@ -49,6 +49,7 @@ ADDED_KEYS: dict[str, Any] = {
     "train.balance_unlabeled_seg": False,
     "infer.alpha_decay": 1.0,
     "filter.oracle_labels": "none",
+    "data.extra_labeled": "data/README.md",  # pph.data.NO_RAW_INPUT: no samples added
 }
 _MISSING = object()
 

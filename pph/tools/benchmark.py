@@ -33,7 +33,9 @@ import typer
 
 from pipeline.errors import UserError
 from pipeline.report.curves import curves_markdown, plot_learning_curves
+from pipeline.report.label_choice import label_choice, label_choice_markdown
 from pipeline.report.search_choices import diagnostics_markdown
+from pipeline.report.seeds import seed_runs
 from pipeline.report.study import summarise
 from pipeline.report.study_figures import plot_test_curves, plot_unlabeled_curves
 from pipeline.report.study_markdown import DETAIL, render_detail, render_markdown
@@ -58,6 +60,8 @@ from pph.tools.bench_runs import (
     record_path,
     search_diagnostics,
 )
+from pph.tools.bench_suggest import FIGURE as SUGGEST_FIGURE
+from pph.tools.bench_suggest import make_suggestions
 from pph.tools.profile import hydra_value
 
 app = typer.Typer(help="Semi-supervised benchmark: DVC experiments and their report.",
@@ -272,6 +276,19 @@ def throughput_section(local: bool) -> str:
     return f"From {source}.\n\n{text}"
 
 
+@app.command("suggest")
+@user_errors
+def suggest_command(
+    seed: Annotated[int, typer.Option(help="the seed whose arms get the labels")] = 0,
+    base: Annotated[str, typer.Option(help="its 5 % experiment (default: the plan's)")] = "",
+    figure: Annotated[bool, typer.Option(help="also reports/benchmark/suggest.png")] = False,
+) -> None:
+    """Write one seed's suggested and random extra labels from its 5 % base experiment."""
+    name = base or ("bench-f05" if seed == 0 else f"bench-f05-seed{seed}")
+    for kind, path in make_suggestions(seed, name, figure=figure).items():
+        typer.echo(f"{kind}: {path}")
+
+
 @app.command("report")
 @user_errors
 def report_command(
@@ -310,6 +327,8 @@ def report_command(
         write_text(record_path(name), record_json(record))
     curves = read_curves(CURVES)
     summary["learning_curves"] = curves
+    full_seeds = seed_runs(specs, summary["runs"], reference, loaded.self_training)["full"]
+    summary["label_choice"] = label_choice(specs, summary["runs"], full_seeds, timings)
     total = sum(summary["timings_s"].values())
     timing_lines = "\n".join(
         f"- {k}: {v / 60:.1f} min" for k, v in summary["timings_s"].items())
@@ -323,6 +342,11 @@ def report_command(
             "category then averaged, in pixels of the 64 px images. Runs found: "
             f"{', '.join(records)}."),
         "sections": [("Learning curves", curves_markdown(curves)),
+                     ("Which images to label next (pph suggest)",
+                      label_choice_markdown(summary["label_choice"])
+                      + (f"\n\n![pph suggest's top 16 beside 16 random picks, seed 0]"
+                         f"({SUGGEST_FIGURE.relative_to('reports').as_posix()})"
+                         if SUGGEST_FIGURE.is_file() else "")),
                      ("Throughput", throughput_section(local_timings))],
         "detail_sections": [
             ("Time", (f"Measured wall time of `pph benchmark run` per experiment "

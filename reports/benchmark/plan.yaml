@@ -220,3 +220,56 @@ experiments:
       the method)
     labeled_fraction: 0.1
     overrides: [filter.oracle_labels=all]
+  # Which images to label next (pph suggest; README "Which images to label next"): the same
+  # 10 % label budget in two arms on the same 5 % base per seed, recursion 0 at the 10 %
+  # budget (r0_epochs[0.1]). The order matters: run a seed's base (bench-f05 for seed 0),
+  # then `pph suggest -r r3 --rev <base> --count 50 --out reports/benchmark/suggest/seedK`
+  # and `... --strategy random --seed K --out reports/benchmark/suggest/seedK-random`, commit
+  # both CSVs, then the two arms (they read the committed CSV: data.extra_labeled).
+  - name: bench-f05-seed1
+    group: label-base
+    label: 5 % labels, seed 1 (the base pph suggest ranks)
+    labeled_fraction: 0.05
+    seed: 1
+  - name: bench-f05-seed2
+    group: label-base
+    label: 5 % labels, seed 2 (the base pph suggest ranks)
+    labeled_fraction: 0.05
+    seed: 2
+  - name: bench-suggest
+    group: label-suggested
+    label: 5 % + 5 % chosen by pph suggest
+    labeled_fraction: 0.05
+    overrides: [train.epochs=20, data.extra_labeled=reports/benchmark/suggest/seed0/suggested.csv]
+  - name: bench-extra-random
+    group: label-random
+    label: 5 % + 5 % at random
+    labeled_fraction: 0.05
+    overrides: [train.epochs=20,
+                data.extra_labeled=reports/benchmark/suggest/seed0-random/suggested.csv]
+  - name: bench-suggest-seed1
+    group: label-suggested
+    label: 5 % + 5 % chosen by pph suggest, seed 1
+    labeled_fraction: 0.05
+    seed: 1
+    overrides: [train.epochs=20, data.extra_labeled=reports/benchmark/suggest/seed1/suggested.csv]
+  - name: bench-extra-random-seed1
+    group: label-random
+    label: 5 % + 5 % at random, seed 1
+    labeled_fraction: 0.05
+    seed: 1
+    overrides: [train.epochs=20,
+                data.extra_labeled=reports/benchmark/suggest/seed1-random/suggested.csv]
+  - name: bench-suggest-seed2
+    group: label-suggested
+    label: 5 % + 5 % chosen by pph suggest, seed 2
+    labeled_fraction: 0.05
+    seed: 2
+    overrides: [train.epochs=20, data.extra_labeled=reports/benchmark/suggest/seed2/suggested.csv]
+  - name: bench-extra-random-seed2
+    group: label-random
+    label: 5 % + 5 % at random, seed 2
+    labeled_fraction: 0.05
+    seed: 2
+    overrides: [train.epochs=20,
+                data.extra_labeled=reports/benchmark/suggest/seed2-random/suggested.csv]

@@ -1,0 +1,64 @@
+"""``pph benchmark suggest``: one seed's extra labels for the label-choice measurement.
+
+From the seed's 5 % base experiment (``bench-f05``, ``bench-f05-seed1``, ...), through
+``dvc.api.DVCFileSystem``: ``pph suggest``'s 50 picks from its last recursion into
+``reports/benchmark/suggest/seedK/suggested.csv`` and 50 drawn at random (seed K) into
+``seedK-random/suggested.csv``, the files the plan's ``bench-suggest*`` and
+``bench-extra-random*`` experiments name as ``data.extra_labeled`` (commit them before running
+those); with ``--figure``, ``reports/benchmark/suggest.png``: the top 16 suggestions beside 16
+random picks.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import pandas as pd
+
+from pipeline.report.figures import encode_png
+from pipeline.report.suggest_sheet import side_by_side
+from pipeline.runtime.atomic import write_bytes, write_text
+from pipeline.suggest.rank import DEFAULT_WEIGHTS
+from pph.tools.suggest import Source, fetch_revision, rank_recursion, sheet
+
+FOLDER = Path("reports/benchmark/suggest")
+FIGURE = Path("reports/benchmark/suggest.png")
+COUNT = 50  # 5 % of the benchmark's 1,000 training samples
+SHOWN = 16  # per side of the figure
+FIGURE_COLUMNS = 4
+DIVERSITY = 0.5
+
+
+def suggestion_csv(seed: int, strategy: str) -> Path:
+    """Where seed ``seed``'s ``score`` or ``random`` extra labels are kept."""
+    return FOLDER / (f"seed{seed}" if strategy == "score" else f"seed{seed}-random") / \
+        "suggested.csv"
+
+
+def csv_text(table: pd.DataFrame) -> str:
+    return table.to_csv(index=False, float_format="%.6g")
+
+
+def make_suggestions(seed: int, base: str, recursion: str = "r3", figure: bool = False
+                     ) -> dict[str, Path]:
+    """Both CSVs of ``seed`` from experiment ``base`` (and the figure); the paths written."""
+    written = {}
+    with tempfile.TemporaryDirectory(prefix="pph-bench-suggest-") as tmp:
+        fetch_revision(base, Path("data"), recursion, Path(tmp))
+        source = Source(Path(tmp) / "params.yaml", Path(tmp) / "data", Path(f"{base}:data"))
+        ranked = {strategy: rank_recursion(source, None, recursion, COUNT, strategy,
+                                           dict(DEFAULT_WEIGHTS), DIVERSITY, seed)
+                  for strategy in ("score", "random")}
+        for strategy, r in ranked.items():
+            path = suggestion_csv(seed, strategy)
+            write_text(path, csv_text(r.table))
+            written[strategy] = path
+        if figure:
+            left = sheet(ranked["score"], SHOWN, f"{base} {recursion}: pph suggest's top {SHOWN}",
+                         FIGURE_COLUMNS)
+            right = sheet(ranked["random"], SHOWN, f"{base} {recursion}: {SHOWN} drawn at random",
+                          FIGURE_COLUMNS)
+            write_bytes(FIGURE, encode_png(side_by_side(left, right)))
+            written["figure"] = FIGURE
+    return written
