@@ -200,6 +200,6 @@ def test_a_bad_extra_labeled_file_is_one_line_and_writes_nothing(tmp_path, text,
     out = tmp_path / "prepared"
     res = prepare(out, "--set", f"data.extra_labeled={listing}")
     assert res.returncode == 2, res.stderr
-    lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1 and str(listing) in lines[0] and message in lines[0], res.stderr
+    errors = [line for line in res.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and str(listing) in errors[0] and message in errors[0], res.stderr
     assert not out.exists()

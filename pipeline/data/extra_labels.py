@@ -30,11 +30,11 @@ def read_extra_labeled(path: str | Path) -> frozenset[str]:
                 raise UserError(f"{path}: data.extra_labeled: expected a CSV with a {COLUMN} "
                                 f"column (pph suggest's suggested.csv), found columns {found}")
             ids = []
-            for line, row in enumerate(reader, start=2):
+            for row in reader:  # blank lines are skipped; line_num counts them
                 value = (row.get(COLUMN) or "").strip()
                 if not value:
-                    raise UserError(f"{path}: line {line}: field {COLUMN}: expected a sample "
-                                    "id, got an empty value")
+                    raise UserError(f"{path}: line {reader.line_num}: field {COLUMN}: expected "
+                                    "a sample id, got an empty value")
                 ids.append(value)
     except FileNotFoundError:
         raise UserError(f"{path}: data.extra_labeled: file not found") from None
