@@ -158,6 +158,8 @@ def test_suggest_writes_a_deterministic_table_and_a_picture(tiny_pipeline, sugge
         (("-r", "r1", "--count", "0"), "--count 0: expected a positive number"),
         (("-r", "r1", "--count", "2", "--weight", "uncertain=-1"), "expected a weight >= 0"),
         (("-r", "r1", "--count", "2", "--strategy", "best"), "expected score or random"),
+        (("-r", "r1", "--count", "2", "--rev", "no-such-rev"),
+         "--rev no-such-rev: neither a git revision nor a DVC experiment"),
     ],
 )
 def test_suggest_errors_are_one_line(tiny_pipeline, args, message):

@@ -20,6 +20,7 @@ with those samples' labels (README, "Which images to label next").
 from __future__ import annotations
 
 import io
+import subprocess
 import tempfile
 from pathlib import Path, PurePosixPath
 from typing import Annotated, NamedTuple
@@ -113,8 +114,16 @@ def fetch_revision(rev: str, data_dir: Path, recursion: str, dest: Path) -> str:
     if data_dir.is_absolute():
         raise UserError(f"--data-dir {data_dir}: expected a path relative to the repository "
                         "with --rev")
-    experiment = experiment_refs().get(rev)
+    try:
+        experiment = experiment_refs().get(rev)
+    except (DvcException, SCMError):  # not a DVC repository: a git revision at most
+        experiment = None
     resolved = experiment.ref if experiment else rev
+    known = subprocess.run(["git", "rev-parse", "--verify", "--quiet", f"{resolved}^{{commit}}"],
+                           capture_output=True, text=True)
+    if known.returncode != 0:
+        raise UserError(f"--rev {rev}: neither a git revision nor a DVC experiment of this "
+                        "repository (`dvc exp list -A` lists the experiments)")
     base = PurePosixPath(data_dir.as_posix())
     paths = ["params.yaml", str(base / "prepared" / "train.parquet"),
              *(str(base / recursion / kind) for kind in ARTIFACTS)]
