@@ -121,6 +121,21 @@ def test_status_clean_and_metrics_complete(repo):
     assert (repo / "reports" / "galleries" / "r1.png").is_file()
 
 
+def test_suggest_ranks_an_experiment_as_it_ranks_the_workspace(repo, tmp_path):
+    """``pph suggest --rev NAME`` reads the experiment's params and artifacts through DVC: the
+    same ranking as the workspace that the experiment left behind (so this runs before the
+    tests that edit the workspace)."""
+    name = dvc("exp", "list", "--all-commits", "--name-only", cwd=repo).stdout.split()[0]
+    here, there = tmp_path / "workspace", tmp_path / "experiment"
+    sh(sys.executable, "-m", "pph", "suggest", "-r", "r3", "--count", "5", "--out", str(here),
+       cwd=repo)
+    sh(sys.executable, "-m", "pph", "suggest", "-r", "r3", "--count", "5", "--rev", name,
+       "--out", str(there), cwd=repo)
+    a, b = (pd.read_csv(d / "suggested.csv") for d in (here, there))
+    assert a.drop(columns="image").equals(b.drop(columns="image"))
+    assert b["image"].str.startswith(f"{name}:data/prepared/train.parquet#").all()
+
+
 RECURSIONS = ("r1", "r2", "r3")  # params.yaml's, which the tiny profile keeps
 
 
@@ -262,16 +277,3 @@ def test_editing_raw_data_marks_prepare_stale(p3d_repo, raw):
     assert "Running stage 'prepare'" in dry and "didn't change" not in dry
     assert stale_stages(p3d_repo, "prepare") == set()
 
-
-def test_suggest_ranks_an_experiment_as_it_ranks_the_workspace(repo, tmp_path):
-    """``pph suggest --rev NAME`` reads the experiment's params and artifacts through DVC: the
-    same ranking as the workspace that the experiment left behind."""
-    name = dvc("exp", "list", "--name-only", cwd=repo).stdout.split()[-1]
-    here, there = tmp_path / "workspace", tmp_path / "experiment"
-    sh(sys.executable, "-m", "pph", "suggest", "-r", "r3", "--count", "5", "--out", str(here),
-       cwd=repo)
-    sh(sys.executable, "-m", "pph", "suggest", "-r", "r3", "--count", "5", "--rev", name,
-       "--out", str(there), cwd=repo)
-    a, b = (pd.read_csv(d / "suggested.csv") for d in (here, there))
-    assert a.drop(columns="image").equals(b.drop(columns="image"))
-    assert b["image"].str.startswith(f"{name}:data/prepared/train.parquet#").all()
