@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from pipeline.report.seeds import last_value
+from pipeline.report.seeds import last_value, mean_or_none
 from pipeline.report.study import cell
 
 BASE = "label-base"  # the 5 % run of a seed whose last recursion pph suggest ranks
@@ -20,10 +20,6 @@ RANDOM = "label-random"  # the base's 5 % + 5 % drawn at random
 GROUPS = (BASE, SUGGESTED, RANDOM)
 METRICS = (("mpjpe", "MPJPE"), ("l2_all", "2D L2 all"), ("miou", "mIoU"))
 GOAL = 0.10  # suggested labels: at least this much lower final MPJPE than random ones
-
-
-def _mean(values: list[float]) -> float | None:
-    return sum(values) / len(values) if values else None
 
 
 def label_choice(specs: list, found: dict, reference_seeds: dict[int, str],
@@ -57,8 +53,8 @@ def label_choice(specs: list, found: dict, reference_seeds: dict[int, str],
         if rand is not None and sugg is not None:
             pairs.append({"seed": seed, "random": rand, "suggested": sugg, "diff": sugg - rand,
                           "rel": (rand - sugg) / rand})
-    mean_rand = _mean([p["random"] for p in pairs])
-    mean_sugg = _mean([p["suggested"] for p in pairs])
+    mean_rand = mean_or_none([p["random"] for p in pairs])
+    mean_sugg = mean_or_none([p["suggested"] for p in pairs])
     rel = None if mean_rand is None else (mean_rand - mean_sugg) / mean_rand
     every = None if not pairs else all(p["diff"] < 0 for p in pairs)
     complete = len(pairs) == len(seeds) and len(seeds) >= 3

@@ -25,7 +25,8 @@ def sample_std(values: list[float]) -> float | None:
     return float(np.std(values, ddof=1)) if len(values) >= 2 else None
 
 
-def _mean(values: list[float]) -> float | None:
+def mean_or_none(values: list[float]) -> float | None:
+    """The mean, or None for no values."""
     return float(np.mean(values)) if values else None
 
 
@@ -59,12 +60,12 @@ def seed_table(runs: dict[str, dict[int, str]], found: dict) -> dict[str, Any]:
         for method, by_seed in runs.items():
             finals = {seed: last_value(found[name]["test"][m]) for seed, name in by_seed.items()}
             finals = {k: v for k, v in sorted(finals.items()) if v is not None}
-            row[method] = {"per_seed": finals, "mean": _mean(list(finals.values())),
+            row[method] = {"per_seed": finals, "mean": mean_or_none(list(finals.values())),
                            "std": sample_std(list(finals.values()))}
         full, st = row["full"]["per_seed"], row["self_training"]["per_seed"]
         paired = {seed: st[seed] - full[seed] for seed in sorted(full) if seed in st}
         diffs = list(paired.values())
-        row["paired"] = {"per_seed": paired, "mean": _mean(diffs), "std": sample_std(diffs),
+        row["paired"] = {"per_seed": paired, "mean": mean_or_none(diffs), "std": sample_std(diffs),
                          "all_favour_full": all(d > 0 for d in diffs) if diffs else None}
         table[m] = row
     return table
@@ -81,7 +82,7 @@ def step_changes(names: list[str], found: dict, split: str, metric: str) -> list
     steps = []
     for k in range(max((len(c) for c in per_run), default=0)):
         changes = [c[k] for c in per_run if k < len(c) and c[k] is not None]
-        steps.append({"step": f"r{k}->r{k + 1}", "changes": changes, "mean": _mean(changes),
+        steps.append({"step": f"r{k}->r{k + 1}", "changes": changes, "mean": mean_or_none(changes),
                       "std": sample_std(changes)})
     return steps
 
@@ -108,7 +109,7 @@ def mean_curve(names: list[str], found: dict, part: str, metric: str) -> list[fl
     out = []
     for k in range(max((len(c) for c in columns), default=0)):
         values = [c[k] for c in columns if k < len(c) and c[k] is not None]
-        out.append(_mean(values))
+        out.append(mean_or_none(values))
     return out
 
 

@@ -12,7 +12,7 @@ import numpy as np
 from pipeline.data.prepared import PreparedData
 from pipeline.errors import UserError
 from pipeline.hulls import HullSet
-from pipeline.pseudo.io import read_filtered, read_mc, read_targets
+from pipeline.pseudo.io import MCRows, read_filtered, read_mc, read_targets
 from pipeline.suggest.score import (
     PARTS,
     choose,
@@ -35,6 +35,14 @@ class Suggestion(NamedTuple):
     categories: list[str]
     score: np.ndarray  # (N,) the weighted mean of the rank-normalised parts
     parts: dict[str, np.ndarray]  # part -> (N,) raw values (score.PARTS)
+    mc: MCRows  # the mc artifact's rows of the chosen samples (their picture)
+
+
+def take_rows(mc: MCRows, index: np.ndarray) -> MCRows:
+    """The rows ``index`` of decoded ``mc`` rows, in that order."""
+    pick = np.asarray(index, dtype=np.int64)
+    return MCRows(*(None if f is None else [f[i] for i in pick] if isinstance(f, list)
+                    else f[pick] for f in mc))
 
 
 def check_count(count: int, available: int, what: str) -> None:
@@ -48,9 +56,10 @@ def check_count(count: int, available: int, what: str) -> None:
 def score_parts(
     unlabeled: PreparedData, all_train: PreparedData, hulls: HullSet, mc: Path,
     filtered: Path, targets: Path,
-) -> tuple[dict[str, np.ndarray], list[np.ndarray]]:
+) -> tuple[dict[str, np.ndarray], list[np.ndarray], MCRows]:
     """Every part of :mod:`pipeline.suggest.score` for each sample of ``unlabeled`` (in its
-    order), and their pose features, from one recursion's three artifacts."""
+    order), their pose features and the decoded ``mc`` rows, from one recursion's three
+    artifacts (each read once)."""
     mc_rows = read_mc(mc, unlabeled, hulls)
     kept = read_filtered(filtered, unlabeled, maps=("pseudo_labels",))
     searched = read_targets(targets, unlabeled, hulls)
@@ -65,7 +74,7 @@ def score_parts(
                                             unlabeled.images.shape[1]),
         "scarcity": scarcity(unlabeled.categories, counts),
     }
-    return parts, pose_features(mc_rows.keypoints_3d)
+    return parts, pose_features(mc_rows.keypoints_3d), mc_rows
 
 
 def suggest(
@@ -83,13 +92,13 @@ def suggest(
                         f"{', '.join(PARTS)})")
     unlabeled = train.subset(~train.is_labeled)
     check_count(count, len(unlabeled), "unlabeled samples of the training split")
-    parts, features = score_parts(unlabeled, train, hulls, mc, filtered, targets)
+    parts, features, mc_rows = score_parts(unlabeled, train, hulls, mc, filtered, targets)
     score = combine(parts, weights)
     index = choose(score, features, unlabeled.categories, count, diversity)
     return Suggestion(
         index, [unlabeled.sample_ids[i] for i in index],
         [unlabeled.categories[i] for i in index], score[index],
-        {name: values[index] for name, values in parts.items()},
+        {name: values[index] for name, values in parts.items()}, take_rows(mc_rows, index),
     )
 
 

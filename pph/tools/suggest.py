@@ -33,11 +33,17 @@ import yaml
 from pipeline.data.prepared import PreparedData, load_prepared
 from pipeline.errors import UserError
 from pipeline.hulls import HullSet
-from pipeline.pseudo.io import MCRows, read_mc
+from pipeline.pseudo.io import MCRows
 from pipeline.report.figures import encode_png
 from pipeline.report.suggest_sheet import contact_sheet
 from pipeline.runtime.atomic import atomic_dir
-from pipeline.suggest.rank import DEFAULT_WEIGHTS, random_choice, score_parts, suggest
+from pipeline.suggest.rank import (
+    DEFAULT_WEIGHTS,
+    random_choice,
+    score_parts,
+    suggest,
+    take_rows,
+)
 from pipeline.suggest.score import PARTS, combine
 from pph import options as opt
 from pph.data import NO_RAW_INPUT, build_hulls
@@ -225,15 +231,16 @@ def rank_recursion(source: Source, set_: list[str] | None, recursion: str, count
     if strategy == "score":
         chosen = suggest(train, hulls, dirs["mc"], dirs["filtered"], dirs["targets"], count,
                          weights, diversity)
-        index, score, parts = chosen.index, chosen.score, chosen.parts
+        index, score, parts, mc_rows = chosen.index, chosen.score, chosen.parts, chosen.mc
     else:
         ids = random_choice(train, count, seed)
         where = {s: i for i, s in enumerate(unlabeled.sample_ids)}
         index = np.array([where[s] for s in ids], dtype=np.int64)
-        all_parts, _ = score_parts(unlabeled, train, hulls, dirs["mc"], dirs["filtered"],
-                                   dirs["targets"])
+        all_parts, _, all_mc = score_parts(unlabeled, train, hulls, dirs["mc"],
+                                           dirs["filtered"], dirs["targets"])
         score = combine(all_parts, weights)[index]
         parts = {name: values[index] for name, values in all_parts.items()}
+        mc_rows = take_rows(all_mc, index)
     picked = unlabeled.subset(index)
     shown = source.shown_dir / "prepared" / "train.parquet"
     table = pd.DataFrame({
@@ -247,8 +254,7 @@ def rank_recursion(source: Source, set_: list[str] | None, recursion: str, count
     title = (f"{recursion}: the {len(index)} unlabeled images "
              + ("most worth labeling (pph suggest)" if strategy == "score"
                 else f"drawn at random (seed {seed})"))
-    return Ranked(table, picked, read_mc(dirs["mc"], picked, hulls), hulls, title,
-                  len(unlabeled))
+    return Ranked(table, picked, mc_rows, hulls, title, len(unlabeled))
 
 
 def sheet(ranked: Ranked, first: int | None = None, title: str | None = None,
@@ -259,6 +265,6 @@ def sheet(ranked: Ranked, first: int | None = None, title: str | None = None,
     captions = [f"#{r} {c} {s:.2f}" for r, c, s in zip(
         ranked.table["rank"][:n], ranked.table["category"][:n], ranked.table["score"][:n],
         strict=True)]
-    mc = MCRows(*(field[:n] if field is not None else None for field in ranked.mc))
+    mc = take_rows(ranked.mc, keep)
     return contact_sheet(ranked.picked.images[keep], mc, ranked.hulls, captions,
                          title or ranked.title, columns)
