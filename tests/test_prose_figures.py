@@ -117,3 +117,7 @@ def test_readme_says_which_way_the_label_choice_went():
                    r"worse model than 50 drawn at random", README)[0]
     named = [int(k) for k in re.findall(r"\d+", seeds)]
     assert named == [p["seed"] for p in pairs if p["diff"] > 0] and named
+    choice = BENCHMARK["label_choice"]
+    higher, count = _found(r"final test MPJPE ([\d.]+) % higher over the (\w+) seeds", README)
+    assert choice["rel"] < 0 and higher == f"{-100 * choice['rel']:.1f}"
+    assert WORDS.index(count) == len(pairs)
