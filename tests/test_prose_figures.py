@@ -111,13 +111,14 @@ def test_readme_gives_the_size_of_dvc_dag(tmp_path):
 
 
 def test_readme_says_which_way_the_label_choice_went():
-    """README's warning names the seeds whose suggested arm lost to its random arm."""
-    pairs = BENCHMARK["label_choice"]["pairs"]
+    """README's warning names the seeds whose suggested arm lost to its random arm, and by how
+    much the suggested arms' mean MPJPE is higher over them."""
+    choice = BENCHMARK["label_choice"]
+    pairs = choice["pairs"]
     seeds = _found(r"on the benchmark's seeds? ([\d, and]+) the 50 suggested labels trained a "
                    r"worse model than 50 drawn at random", README)[0]
     named = [int(k) for k in re.findall(r"\d+", seeds)]
     assert named == [p["seed"] for p in pairs if p["diff"] > 0] and named
-    choice = BENCHMARK["label_choice"]
     higher, count = _found(r"final test MPJPE ([\d.]+) % higher over the (\w+) seeds", README)
     assert choice["rel"] < 0 and higher == f"{-100 * choice['rel']:.1f}"
     assert WORDS.index(count) == len(pairs)
