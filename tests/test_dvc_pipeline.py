@@ -138,21 +138,26 @@ def test_suggest_ranks_an_experiment_as_it_ranks_the_workspace(repo, tmp_path):
 
 def test_benchmark_suggest_writes_each_arm_as_pph_suggest_ranks_it(repo, tmp_path,
                                                                    monkeypatch):
-    """``pph benchmark suggest --ablations``'s CSVs are ``pph suggest --rev``'s: all parts,
-    random at the seed, and each part at weight 0 (right after the fixture, as above)."""
+    """``pph benchmark suggest --ablations --typical``'s CSVs are ``pph suggest --rev``'s: all
+    parts, random at the seed, each part at weight 0, and typicality alone per category (right
+    after the fixture, as above)."""
     from pph.tools import bench_suggest
 
     name = dvc("exp", "list", "--all-commits", "--name-only", cwd=repo).stdout.split()[0]
     monkeypatch.setattr(bench_suggest, "COUNT", 5)
     monkeypatch.setattr(bench_suggest, "FOLDER", tmp_path / "bench")
     monkeypatch.chdir(repo)
-    written = bench_suggest.make_suggestions(1, name, ablations=True)
+    written = bench_suggest.make_suggestions(1, name, ablations=True, typical=True)
     assert sorted(written) == sorted(["score", "random", *(f"score without {p}" for p in (
-        "uncertain", "rejected", "disagreement"))])
+        "uncertain", "rejected", "disagreement")), "typical, per category"])
     assert written["score without rejected"] == tmp_path / "bench/seed1-no-rejected/suggested.csv"
     for kind, args in (("score", []), ("random", ["--strategy", "random", "--seed", "1"]),
-                       ("score without rejected", ["--weight", "rejected=0"])):
-        out = tmp_path / kind.replace(" ", "-")
+                       ("score without rejected", ["--weight", "rejected=0"]),
+                       ("typical, per category", [
+                           *(a for p in ("uncertain", "rejected", "disagreement", "scarcity")
+                             for a in ("--weight", f"{p}=0")),
+                           "--weight", "typical=1", "--per-category"])):
+        out = tmp_path / kind.replace(",", "").replace(" ", "-")
         sh(sys.executable, "-m", "pph", "suggest", "-r", "r3", "--count", "5", "--rev", name,
            "--out", str(out), *args, cwd=repo)
         assert (out / "suggested.csv").read_text() == written[kind].read_text(), kind

@@ -8,6 +8,7 @@ import pandas as pd
 import pytest
 
 from pipeline.suggest.score import (
+    category_quota,
     choose,
     combine,
     pose_features,
@@ -15,6 +16,7 @@ from pipeline.suggest.score import (
     rejected_share,
     scarcity,
     target_disagreement,
+    typicality,
     uncertain_share,
 )
 
@@ -66,20 +68,29 @@ def test_scarcity_and_rank_normalisation():
         combine(parts, {"x": 0.0})
 
 
-def _choose_reference(score, features, categories, count, diversity):
-    """The greedy rule, one sample and one pair at a time."""
-    n = len(score)
+def _scales(features, categories):
+    """Each category's median squared distance of a pair, one pair at a time."""
+    n = len(features)
     scale = {}
     for c in set(categories):
         idx = [i for i in range(n) if categories[i] == c]
         d2 = [float(((features[i] - features[j]) ** 2).sum())
               for a, i in enumerate(idx) for j in idx[a + 1:]]
         scale[c] = float(np.median(d2)) if d2 and np.median(d2) > 0 else 1.0
+    return scale
+
+
+def _choose_reference(score, features, categories, count, diversity, quota=None):
+    """The greedy rule, one sample and one pair at a time (``quota``: category -> most picks)."""
+    n = len(score)
+    scale = _scales(features, categories)
     taken: list[int] = []
     for _ in range(count):
         best, best_gain = None, -np.inf
         for i in range(n):
             if i in taken:
+                continue
+            if quota and sum(categories[j] == categories[i] for j in taken) >= quota[categories[i]]:
                 continue
             sims = [np.exp(-((features[i] - features[j]) ** 2).sum() / (2 * scale[categories[i]]))
                     for j in taken if categories[j] == categories[i]]
@@ -106,6 +117,50 @@ def test_choice_matches_the_reference_and_spreads_over_poses():
         choose(score, feats, cats, 11, 0.5)
 
 
+def test_typicality_matches_a_loop_and_ranks_the_crowd_first():
+    cats = ["a"] * 7 + ["b"] * 3 + ["c"]
+    centre = RNG.normal(size=(4, 3))
+    points = [centre + RNG.normal(0, 0.1, (4, 3)) for _ in range(6)]  # a's crowd
+    points.append(RNG.normal(size=(4, 3)) * 3)  # a's outlier
+    points += [RNG.normal(size=(4, 3)) for _ in range(4)]
+    feats = pose_features(points)
+    got = typicality(feats, cats)
+    scale = _scales(feats, cats)
+    for i, c in enumerate(cats):
+        others = [j for j, d in enumerate(cats) if d == c and j != i]
+        kernel = [np.exp(-((feats[i] - feats[j]) ** 2).sum() / (2 * scale[c])) for j in others]
+        assert got[i] == pytest.approx(np.mean(kernel) if kernel else 0.0, rel=1e-12)
+    assert got[6] < got[:6].min() and got[10] == 0.0  # the outlier; c's only sample
+
+
+@pytest.mark.parametrize("count, expected", [
+    (5, {"a": 2, "b": 2, "c": 1}),  # the remainder of 5 / 3 to the first in sorted order
+    (7, {"a": 3, "b": 2, "c": 2}),
+    (10, {"a": 5, "b": 3, "c": 2}),  # c has 2 images only, then b 3: a takes what they cannot
+    (12, {"a": 7, "b": 3, "c": 2}),
+])
+def test_category_quota_is_as_equal_as_the_images_allow(count, expected):
+    cats = ["b", "c", "a"] * 2 + ["a"] * 6 + ["b"]
+    quota = category_quota(cats, count)
+    assert quota == expected and list(quota) == ["b", "c", "a"] and sum(quota.values()) == count
+    with pytest.raises(ValueError, match="count"):
+        category_quota(cats, len(cats) + 1)
+
+
+def test_choice_per_category_matches_the_reference():
+    cats = ["a"] * 8 + ["b"] * 4 + ["c"] * 2
+    feats = pose_features([RNG.normal(size=(3, 3)) for _ in cats])
+    score = RNG.random(len(cats))
+    score[:8] += 1.0  # every a ahead of every other: without a quota a takes all 6
+    assert sorted(set(np.asarray(cats)[choose(score, feats, cats, 6, 0.0)])) == ["a"]
+    for count, diversity in ((6, 0.0), (6, 0.5), (11, 2.0)):
+        got = choose(score, feats, cats, count, diversity, per_category=True)
+        quota = category_quota(cats, count)
+        assert got.tolist() == _choose_reference(score, feats, cats, count, diversity, quota)
+        picked = np.asarray(cats)[got].tolist()
+        assert {c: picked.count(c) for c in quota} == quota
+
+
 def test_pose_features_ignore_position_and_size():
     pts = RNG.normal(size=(5, 3))
     (a, b) = pose_features([pts, 3.0 * pts + 7.0])
@@ -126,7 +181,8 @@ def test_suggest_writes_a_deterministic_table_and_a_picture(tiny_pipeline, sugge
         "suggested.csv", "suggested.parquet", "suggested.png"]
     table = pd.read_parquet(out / "suggested.parquet")
     assert table.columns.tolist() == ["rank", "sample_id", "category", "image", "score",
-                                      "uncertain", "rejected", "disagreement", "scarcity"]
+                                      "uncertain", "rejected", "disagreement", "scarcity",
+                                      "typical"]
     assert table["rank"].tolist() == list(range(1, 7)) and table["sample_id"].is_unique
     assert all(s.startswith("train/") for s in table["sample_id"])
     csv = pd.read_csv(out / "suggested.csv")
@@ -149,6 +205,19 @@ def test_suggest_writes_a_deterministic_table_and_a_picture(tiny_pipeline, sugge
     assert set(drawn["sample_id"]) <= unlabeled and len(drawn) == 6
 
 
+def test_suggest_per_category_gives_each_category_its_share(tiny_pipeline):
+    out = tiny_pipeline.root / "suggest-typical"
+    res = tiny_pipeline.run("suggest", "-r", "r1", "--count", "7", "--weight", "typical=1",
+                            "--weight", "uncertain=0", "--per-category", "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    table = pd.read_csv(out / "suggested.csv")
+    prepared = pd.read_parquet(tiny_pipeline.root / "data/prepared/train.parquet",
+                               columns=["category", "is_labeled"])
+    quota = category_quota(prepared.loc[~prepared["is_labeled"], "category"].tolist(), 7)
+    assert table["category"].value_counts().to_dict() == {c: n for c, n in quota.items() if n}
+    assert table["typical"].between(0, 1).all() and len(table) == 7
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
@@ -158,6 +227,8 @@ def test_suggest_writes_a_deterministic_table_and_a_picture(tiny_pipeline, sugge
         (("-r", "r1", "--count", "0"), "--count 0: expected a positive number"),
         (("-r", "r1", "--count", "2", "--weight", "uncertain=-1"), "expected a weight >= 0"),
         (("-r", "r1", "--count", "2", "--strategy", "best"), "expected score or random"),
+        (("-r", "r1", "--count", "2", "--strategy", "random", "--per-category"),
+         "--per-category: expected --strategy score"),
         (("-r", "r1", "--count", "2", "--rev", "no-such-rev"),
          "--rev no-such-rev: neither a git revision nor a DVC experiment"),
     ],

@@ -4,8 +4,9 @@ last recursion, or 5 % more drawn at random; the random 10 % runs of the same se
 
 :func:`label_choice` pairs the runs by seed from the plan's groups (:data:`BASE`,
 :data:`SUGGESTED`, :data:`RANDOM`; the 10 % reference is the full method's seed runs) and
-measures the goal; the :data:`ABLATION` runs each drop one score part of the suggestion, and
-are set beside their seed's suggested and random arms. :func:`label_choice_markdown` renders
+measures the goal; the :data:`ABLATION` runs change the suggestion's weights (one score part
+dropped, or the typicality part alone per category), and are set beside their seed's
+suggested and random arms. :func:`label_choice_markdown` renders
 the section of the report.
 """
 
@@ -19,7 +20,7 @@ from pipeline.report.study import cell
 BASE = "label-base"  # the 5 % run of a seed whose last recursion pph suggest ranks
 SUGGESTED = "label-suggested"  # the base's 5 % + 5 % chosen by pph suggest
 RANDOM = "label-random"  # the base's 5 % + 5 % drawn at random
-ABLATION = "label-ablation"  # the base's 5 % + 5 % chosen by pph suggest without one score part
+ABLATION = "label-ablation"  # the base's 5 % + 5 % chosen by pph suggest with other weights
 GROUPS = (BASE, SUGGESTED, RANDOM, ABLATION)
 METRICS = (("mpjpe", "MPJPE"), ("l2_all", "2D L2 all"), ("miou", "mIoU"))
 GOAL = 0.10  # suggested labels: at least this much lower final MPJPE than random ones
@@ -121,10 +122,13 @@ def label_choice_markdown(lc: dict[str, Any]) -> str:
               f"(relative {cell(lc['rel'], pct=True)}; better on every seed: "
               f"{'–' if every is None else 'yes' if every else 'no'})."]
     if lc["ablations"]:
-        lines += ["", "Each score part dropped in turn (`pph suggest --weight PART=0`, the "
-                  "others at 1), the same base and budget; MPJPE differences to the seed's "
-                  "suggested arm (all four parts) and random arm, negative = lower error:", "",
-                  "| seed | run | labels | MPJPE | 2D L2 all | mIoU | vs all parts | "
+        lines += ["", "The suggestion with other weights, on the same base and budget: each "
+                  "score part dropped in turn (`pph suggest --weight PART=0`, the others at "
+                  "their defaults) and the typicality part alone with an equal share per "
+                  "category (`--weight typical=1 --per-category`, the others at 0); MPJPE "
+                  "differences to the seed's suggested arm (the default weights) and random "
+                  "arm, negative = lower error:", "",
+                  "| seed | run | labels | MPJPE | 2D L2 all | mIoU | vs default | "
                   "vs random | wall |", "|---|---|---|---|---|---|---|---|---|"]
         for r in lc["ablations"]:
             values, wall = _cells(r)

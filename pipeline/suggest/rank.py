@@ -21,10 +21,14 @@ from pipeline.suggest.score import (
     rejected_share,
     scarcity,
     target_disagreement,
+    typicality,
     uncertain_share,
 )
 
-DEFAULT_WEIGHTS = {"uncertain": 1.0, "rejected": 1.0, "disagreement": 1.0, "scarcity": 1.0}
+# typical: 0 until a measurement says it helps (reports/benchmark_notes.md, "Which images to
+# label next"); pph suggest --weight typical=1 turns it on
+DEFAULT_WEIGHTS = {"uncertain": 1.0, "rejected": 1.0, "disagreement": 1.0, "scarcity": 1.0,
+                   "typical": 0.0}
 
 
 class Suggestion(NamedTuple):
@@ -67,24 +71,27 @@ def score_parts(
     labeled = Counter(c for c, lab in zip(all_train.categories, all_train.is_labeled,
                                           strict=True) if lab)
     counts = {c: labeled.get(c, 0) for c in dict.fromkeys(all_train.categories)}
+    features = pose_features(mc_rows.keypoints_3d)
     parts = {
         "uncertain": uncertain_share(mc_rows.labels, mc_rows.certain),
         "rejected": rejected_share(mc_rows.labels, mc_rows.certain, kept.pseudo_labels),
         "disagreement": target_disagreement(mc_rows.keypoints_2d, searched.targets, has_target,
                                             unlabeled.images.shape[1]),
         "scarcity": scarcity(unlabeled.categories, counts),
+        "typical": typicality(features, unlabeled.categories),
     }
-    return parts, pose_features(mc_rows.keypoints_3d), mc_rows
+    return parts, features, mc_rows
 
 
 def suggest(
     train: PreparedData, hulls: HullSet, mc: Path, filtered: Path, targets: Path, count: int,
-    weights: dict[str, float] | None = None, diversity: float = 0.5,
+    weights: dict[str, float] | None = None, diversity: float = 0.5, per_category: bool = False,
 ) -> Suggestion:
     """The ``count`` unlabeled samples of ``train`` most worth labeling by one recursion's
     ``mc``, ``filtered`` and ``targets`` artifacts, best first, diverse in pose (see
-    :mod:`pipeline.suggest.score`). ``weights`` (part -> weight, default all 1) picks the parts:
-    0 drops one. Deterministic: the same artifacts give the same choice."""
+    :mod:`pipeline.suggest.score`). ``weights`` (part -> weight, default
+    :data:`DEFAULT_WEIGHTS`) picks the parts: 0 drops one; ``per_category`` gives each category
+    an equal share of the ``count``. Deterministic: the same artifacts give the same choice."""
     weights = dict(DEFAULT_WEIGHTS if weights is None else weights)
     unknown = sorted(set(weights) - set(PARTS))
     if unknown:
@@ -94,7 +101,7 @@ def suggest(
     check_count(count, len(unlabeled), "unlabeled samples of the training split")
     parts, features, mc_rows = score_parts(unlabeled, train, hulls, mc, filtered, targets)
     score = combine(parts, weights)
-    index = choose(score, features, unlabeled.categories, count, diversity)
+    index = choose(score, features, unlabeled.categories, count, diversity, per_category)
     return Suggestion(
         index, [unlabeled.sample_ids[i] for i in index],
         [unlabeled.categories[i] for i in index], score[index],

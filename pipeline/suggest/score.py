@@ -9,20 +9,28 @@ Parts (larger: labeling the sample is expected to help more):
   ``mc``): the model's planes and its keypoints disagree there;
 * ``disagreement``: the mean distance, as a fraction of the image side, between the search's
   2D targets and the model's 2D keypoints, over the keypoints the search gave a target;
-* ``scarcity``: how few labels the sample's category has so far, ``1 - n_c / max_c n_c``.
+* ``scarcity``: how few labels the sample's category has so far, ``1 - n_c / max_c n_c``;
+* ``typical``: how dense the candidates of its category are around its pose
+  (:func:`typicality`): at a small label budget the typical samples may teach more than the
+  hard ones (Hacohen, Dekel and Weinshall, "Active Learning on a Budget", ICML 2022).
 
 Each part is rank-normalised over the candidates (:func:`rank_normalise`, so parts of any
 scale weigh alike), the score is their weighted mean, and :func:`choose` takes the N best
-while keeping them apart in pose (maximal marginal relevance within a category).
+while keeping them apart in pose (maximal marginal relevance within a category), optionally
+an equal share per category (:func:`category_quota`).
 """
 
 from __future__ import annotations
 
+from collections import Counter
+from typing import NamedTuple
+
 import numpy as np
 from scipy.stats import rankdata
 
-PARTS = ("uncertain", "rejected", "disagreement", "scarcity")
+PARTS = ("uncertain", "rejected", "disagreement", "scarcity", "typical")
 UNCERTAIN = 255  # the pseudo-label maps' "no label" class (pipeline.UNCERTAIN)
+ROWS = 256  # rows of a category's pairwise distances computed at once
 
 
 def uncertain_share(labels: np.ndarray, certain: np.ndarray) -> np.ndarray:
@@ -110,39 +118,100 @@ def pose_features(keypoints_3d: list[np.ndarray]) -> list[np.ndarray]:
     return out
 
 
+class CategoryPoses(NamedTuple):
+    """The candidates of one category: their indices, stacked pose features, squared
+    distances between them and the kernel scale (the median squared distance of a pair; 1
+    where there is no pair or it is 0)."""
+
+    index: np.ndarray  # (n_c,) into the candidates
+    features: np.ndarray  # (n_c, F)
+    d2: np.ndarray  # (n_c, n_c)
+    scale: float
+
+
+def category_poses(features: list[np.ndarray], categories: list[str]) -> dict[str, CategoryPoses]:
+    """:class:`CategoryPoses` of each category, in order of first appearance."""
+    cats = np.asarray(categories)
+    out = {}
+    for c in dict.fromkeys(categories):
+        index = np.flatnonzero(cats == c)
+        x = np.stack([features[i] for i in index])
+        d2 = np.empty((len(index), len(index)))
+        for start in range(0, len(index), ROWS):  # (rows, n_c, F) at a time, not (n_c, n_c, F)
+            d2[start:start + ROWS] = ((x[start:start + ROWS, None, :] - x[None, :, :]) ** 2
+                                      ).sum(-1)
+        upper = d2[np.triu_indices(len(index), 1)]
+        median = float(np.median(upper)) if len(upper) else 0.0
+        out[c] = CategoryPoses(index, x, d2, median if median > 0 else 1.0)
+    return out
+
+
+def typicality(features: list[np.ndarray], categories: list[str]) -> np.ndarray:
+    """``(N,)``: the mean of ``exp(-d^2 / (2 s))`` over the other candidates of each sample's
+    category (``d`` the pose-feature distance, ``s`` the category's scale, as in
+    :func:`choose`): near 1 in the densest part of the category's poses, near 0 for an
+    outlier; 0 for a category's only candidate."""
+    out = np.zeros(len(categories))
+    for group in category_poses(features, categories).values():
+        n = len(group.index)
+        if n > 1:
+            kernel = np.exp(-group.d2 / (2 * group.scale))
+            out[group.index] = (kernel.sum(axis=1) - 1.0) / (n - 1)  # without itself
+    return out
+
+
+def category_quota(categories: list[str], count: int) -> dict[str, int]:
+    """How many of ``count`` picks each category gets: shares as equal as the candidates
+    allow (a category with fewer candidates than its share gives all of them, the others
+    split the rest); the remainder of a split goes to the categories in sorted order."""
+    available = Counter(categories)
+    if not 0 < count <= sum(available.values()):
+        raise ValueError(f"category_quota: expected 0 < count <= {sum(available.values())}, "
+                         f"got {count}")
+    quota: dict[str, int] = {}
+    left, open_ = count, sorted(available)
+    while open_:
+        share, extra = divmod(left, len(open_))
+        small = [c for i, c in enumerate(open_) if available[c] < share + (i < extra)]
+        if not small:
+            quota |= {c: share + (i < extra) for i, c in enumerate(open_)}
+            break
+        for c in small:
+            quota[c] = available[c]
+            left -= available[c]
+        open_ = [c for c in open_ if c not in quota]
+    return {c: quota.get(c, 0) for c in dict.fromkeys(categories)}
+
+
 def choose(
     score: np.ndarray, features: list[np.ndarray], categories: list[str], count: int,
-    diversity: float,
+    diversity: float, per_category: bool = False,
 ) -> np.ndarray:
     """Indices of ``count`` samples, best first: each step takes the sample of highest
     ``score - diversity * similarity`` to those already taken of its category, where
     similarity is ``exp(-d^2 / (2 s^2))`` of the feature distance ``d`` and ``s`` the median
-    distance between two samples of that category. Ties go to the earlier sample."""
+    distance between two samples of that category. With ``per_category`` a category stops
+    once it has its :func:`category_quota`. Ties go to the earlier sample."""
     n = len(score)
     if not 0 < count <= n:
         raise ValueError(f"choose: expected 0 < count <= {n}, got {count}")
     score = np.asarray(score, dtype=np.float64)
     penalty = np.zeros(n)
-    taken = np.zeros(n, dtype=bool)
-    groups: dict[str, np.ndarray] = {}
-    for c in dict.fromkeys(categories):
-        groups[c] = np.flatnonzero(np.asarray(categories) == c)
-    scale = {}
-    stacked = {}
-    for c, index in groups.items():
-        x = np.stack([features[i] for i in index])
-        stacked[c] = x
-        d2 = ((x[:, None, :] - x[None, :, :]) ** 2).sum(-1)
-        upper = d2[np.triu_indices(len(index), 1)]
-        scale[c] = float(np.median(upper)) if len(upper) and np.median(upper) > 0 else 1.0
+    closed = np.zeros(n, dtype=bool)  # taken, or of a category that has its quota
+    groups = category_poses(features, categories)
+    quota = category_quota(categories, count) if per_category else None
+    taken_of = dict.fromkeys(groups, 0)
     order = []
     for _ in range(count):
-        gain = np.where(taken, -np.inf, score - diversity * penalty)
+        gain = np.where(closed, -np.inf, score - diversity * penalty)
         best = int(np.argmax(gain))
         order.append(best)
-        taken[best] = True
-        c = categories[best]
-        index = groups[c]
-        d2 = ((stacked[c] - features[best]) ** 2).sum(-1)
-        penalty[index] = np.maximum(penalty[index], np.exp(-d2 / (2 * scale[c])))
+        closed[best] = True
+        group = groups[categories[best]]
+        taken_of[categories[best]] += 1
+        if quota is not None and taken_of[categories[best]] == quota[categories[best]]:
+            closed[group.index] = True
+        d2 = ((group.features - features[best]) ** 2).sum(-1)
+        penalty[group.index] = np.maximum(penalty[group.index],
+                                          np.exp(-d2 / (2 * group.scale)))
     return np.asarray(order, dtype=np.int64)

@@ -8,7 +8,8 @@ From the seed's 5 % base experiment (``bench-f05``, ``bench-f05-seed1``, ...), t
 those); with ``--figure``, ``reports/benchmark/suggest.png``: the top 16 suggestions beside 16
 random picks; with ``--ablations``, also ``seedK-no-PART/suggested.csv`` for each part of
 :data:`ABLATED`, the 50 picks with that part's weight at 0 (the ``bench-suggest-no-*``
-experiments).
+experiments); with ``--typical``, ``seedK-typical/suggested.csv``: the typicality part alone,
+an equal share per category (:data:`TYPICAL`, the ``bench-suggest-typical*`` experiments).
 """
 
 from __future__ import annotations
@@ -31,20 +32,23 @@ DIVERSITY = 0.5
 # the score parts an ablation drops; not scarcity: the benchmark's labeled split has as many
 # labels in every category, so that part is the same for every sample (it orders nothing)
 ABLATED = ("uncertain", "rejected", "disagreement")
+# typical first at a small budget (Hacohen et al. 2022): that part alone, 10 per category
+TYPICAL = {part: 1.0 if part == "typical" else 0.0 for part in DEFAULT_WEIGHTS}
 
 
 def suggestion_csv(seed: int, strategy: str, dropped: str | None = None) -> Path:
-    """Where seed ``seed``'s ``score`` or ``random`` extra labels are kept (``dropped``: the
-    score part left out of an ablation's ``score`` picks)."""
-    if strategy == "random":
-        return FOLDER / f"seed{seed}-random" / "suggested.csv"
+    """Where seed ``seed``'s ``score``, ``random`` or ``typical`` extra labels are kept
+    (``dropped``: the score part left out of an ablation's ``score`` picks)."""
+    if strategy in ("random", "typical"):
+        return FOLDER / f"seed{seed}-{strategy}" / "suggested.csv"
     return FOLDER / (f"seed{seed}-no-{dropped}" if dropped else f"seed{seed}") / "suggested.csv"
 
 
 def make_suggestions(seed: int, base: str, recursion: str = "r3", figure: bool = False,
-                     ablations: bool = False) -> dict[str, Path]:
-    """Both CSVs of ``seed`` from experiment ``base`` (and the figure, and with ``ablations``
-    one CSV per score part left out); the paths written."""
+                     ablations: bool = False, typical: bool = False) -> dict[str, Path]:
+    """Both CSVs of ``seed`` from experiment ``base`` (and the figure, with ``ablations`` one
+    CSV per score part left out, with ``typical`` the :data:`TYPICAL` picks); the paths
+    written."""
     written = {}
     with tempfile.TemporaryDirectory(prefix="pph-bench-suggest-") as tmp:
         fetch_revision(base, Path("data"), recursion, Path(tmp))
@@ -62,6 +66,12 @@ def make_suggestions(seed: int, base: str, recursion: str = "r3", figure: bool =
             path = suggestion_csv(seed, "score", part)
             write_text(path, csv_text(r.table))
             written[f"score without {part}"] = path
+        if typical:
+            r = rank_recursion(source, None, recursion, COUNT, "score", dict(TYPICAL), DIVERSITY,
+                               seed, per_category=True)
+            path = suggestion_csv(seed, "typical")
+            write_text(path, csv_text(r.table))
+            written["typical, per category"] = path
         if figure:
             left = sheet(ranked["score"], SHOWN, f"{base} {recursion}: pph suggest's top {SHOWN}",
                          FIGURE_COLUMNS)

@@ -284,10 +284,14 @@ def suggest_command(
     figure: Annotated[bool, typer.Option(help="also reports/benchmark/suggest.png")] = False,
     ablations: Annotated[bool, typer.Option(
         help="also the picks without each score part (seedK-no-PART/)")] = False,
+    typical: Annotated[bool, typer.Option(
+        help="also the typicality part's picks, an equal share per category "
+             "(seedK-typical/)")] = False,
 ) -> None:
     """Write one seed's suggested and random extra labels from its 5 % base experiment."""
     name = base or ("bench-f05" if seed == 0 else f"bench-f05-seed{seed}")
-    for kind, path in make_suggestions(seed, name, figure=figure, ablations=ablations).items():
+    for kind, path in make_suggestions(seed, name, figure=figure, ablations=ablations,
+                                       typical=typical).items():
         typer.echo(f"{kind}: {path}")
 
 

@@ -55,7 +55,7 @@ OUTPUTS = ("suggested.parquet", "suggested.csv", "suggested.png")
 
 
 def parse_weights(texts: list[str] | None) -> dict[str, float]:
-    """``--weight part=w`` options over the defaults (every part 1)."""
+    """``--weight part=w`` options over :data:`~pipeline.suggest.rank.DEFAULT_WEIGHTS`."""
     weights = dict(DEFAULT_WEIGHTS)
     for text in texts or []:
         name, sep, value = text.partition("=")
@@ -156,10 +156,13 @@ def command(
     out: Annotated[Path, typer.Option(help="output folder: new, or an earlier suggestion's")] = ...,
     strategy: Annotated[str, typer.Option(help="score (the default) or random")] = "score",
     weight: Annotated[list[str] | None, typer.Option(
-        help="PART=WEIGHT, repeatable (parts: uncertain, rejected, disagreement, scarcity; "
-             "0 drops one)", show_default=False)] = None,
+        help="PART=WEIGHT, repeatable (parts: uncertain, rejected, disagreement, scarcity at "
+             "1, typical at 0 by default; 0 drops one)", show_default=False)] = None,
     diversity: Annotated[float, typer.Option(
         help="how strongly a pick near an earlier one in pose is held back (0: not)")] = 0.5,
+    per_category: Annotated[bool, typer.Option(
+        help="an equal share of the --count per category (as equal as the images allow)")
+    ] = False,
     seed: Annotated[int, typer.Option(help="--strategy random: the draw's seed")] = 0,
     data_dir: Annotated[Path, typer.Option(help="the pipeline's data folder")] = Path("data"),
     rev: Annotated[str | None, typer.Option(
@@ -171,6 +174,8 @@ def command(
         raise UserError(f"--strategy {strategy}: expected score or random")
     if diversity < 0:
         raise UserError(f"--diversity {diversity}: expected a value >= 0")
+    if per_category and strategy != "score":
+        raise UserError("--per-category: expected --strategy score (a random draw has no quota)")
     weights = parse_weights(weight)
     with tempfile.TemporaryDirectory(prefix="pph-suggest-") as tmp:
         source = Source(params, data_dir, data_dir)
@@ -179,7 +184,7 @@ def command(
             source = Source(Path(tmp) / "params.yaml", Path(tmp) / data_dir,
                             Path(f"{rev}:{data_dir.as_posix()}"))
         ranked = rank_recursion(source, set_, recursion, count, strategy, weights, diversity,
-                                seed)
+                                seed, per_category)
         write_outputs(out, ranked.table, sheet(ranked))
     shares = ", ".join(f"{c} {n}" for c, n in
                        ranked.table["category"].value_counts(sort=False).items())
@@ -208,8 +213,8 @@ class Ranked(NamedTuple):
 
 
 def rank_recursion(source: Source, set_: list[str] | None, recursion: str, count: int,
-                   strategy: str, weights: dict[str, float], diversity: float, seed: int
-                   ) -> Ranked:
+                   strategy: str, weights: dict[str, float], diversity: float, seed: int,
+                   per_category: bool = False) -> Ranked:
     """``count`` of the recursion's unlabeled samples, by score (``suggest``) or at random
     (with every part computed for them too), as a table and the rows of their picture."""
     cfg = opt.config_from(source.params, set_)
@@ -219,7 +224,7 @@ def rank_recursion(source: Source, set_: list[str] | None, recursion: str, count
     unlabeled = train.subset(~train.is_labeled)
     if strategy == "score":
         chosen = suggest(train, hulls, dirs["mc"], dirs["filtered"], dirs["targets"], count,
-                         weights, diversity)
+                         weights, diversity, per_category)
         index, score, parts, mc_rows = chosen.index, chosen.score, chosen.parts, chosen.mc
     else:
         ids = random_choice(train, count, seed)

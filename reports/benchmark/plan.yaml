@@ -295,3 +295,24 @@ experiments:
     labeled_fraction: 0.05
     overrides: [train.epochs=20,
                 data.extra_labeled=reports/benchmark/suggest/seed0-no-disagreement/suggested.csv]
+  # The part whose drop helped seed 0 (bench-suggest-no-uncertain) dropped on seed 2 too: the
+  # CSV from `pph benchmark suggest --seed 2 --ablations` (bench-f05-seed2's r3).
+  - name: bench-suggest-no-uncertain-seed2
+    group: label-ablation
+    label: 5 % + 5 % by pph suggest without the uncertain-pixel part, seed 2
+    labeled_fraction: 0.05
+    seed: 2
+    overrides: [train.epochs=20,
+                data.extra_labeled=reports/benchmark/suggest/seed2-no-uncertain/suggested.csv]
+  # Typical first (seed 2, one seed: a pilot of the next lever): the typicality part alone
+  # with an equal share per category, the turn active learning at small budgets reports
+  # (Hacohen, Dekel and Weinshall, ICML 2022); the CSV comes from `pph benchmark suggest
+  # --seed 2 --typical` (bench-f05-seed2's r3). Compared with bench-suggest-seed2 and
+  # bench-extra-random-seed2.
+  - name: bench-suggest-typical-seed2
+    group: label-ablation
+    label: 5 % + 5 % by pph suggest, typicality alone, 10 per category, seed 2
+    labeled_fraction: 0.05
+    seed: 2
+    overrides: [train.epochs=20,
+                data.extra_labeled=reports/benchmark/suggest/seed2-typical/suggested.csv]
