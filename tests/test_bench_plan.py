@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_the_shipped_plan_expands_its_seeds_and_anchors():
     loaded = load_plan(ROOT / PLAN)
     specs = {s.name: s for s in loaded.experiments}
-    assert len(specs) == len(loaded.experiments) == 44
+    assert len(specs) == len(loaded.experiments) == 45
     assert loaded.profile == "benchmark" and loaded.reference == "bench-f10"
     # seed: K sets the four seed keys after the experiment's own keys
     assert specs["bench-no-search-seed1"].overrides == (

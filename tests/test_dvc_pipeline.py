@@ -149,7 +149,10 @@ def test_benchmark_suggest_writes_each_arm_as_pph_suggest_ranks_it(repo, tmp_pat
     monkeypatch.chdir(repo)
     written = bench_suggest.make_suggestions(1, name, ablations=True, typical=True)
     assert sorted(written) == sorted(["score", "random", *(f"score without {p}" for p in (
-        "uncertain", "rejected", "disagreement")), "typical, per category"])
+        "uncertain", "rejected", "disagreement", "uncertain and rejected")),
+        "typical, per category"])
+    assert written["score without uncertain and rejected"] == (
+        tmp_path / "bench/seed1-no-uncertain-rejected/suggested.csv")
     assert written["score without rejected"] == tmp_path / "bench/seed1-no-rejected/suggested.csv"
     for kind, args in (("score", []), ("random", ["--strategy", "random", "--seed", "1"]),
                        ("score without rejected", ["--weight", "rejected=0"]),

@@ -42,9 +42,14 @@ def test_readme_says_how_many_runs_the_report_holds():
 
     found, planned = map(int, _found(r"from (\d+) runs of the plan's (\d+)", README))
     assert found == len(BENCHMARK["runs"]) and planned == len(plan())
-    lacking = int(_found(r"the (\d+) it lacks are the label-choice measurement's", README)[0])
-    assert lacking == len(BENCHMARK["missing"]) == planned - found
-    assert {s.group for s in plan() if s.name in BENCHMARK["missing"]} <= set(GROUPS)
+    missing = BENCHMARK["missing"]
+    assert len(missing) == planned - found
+    lacking = re.search(r"the (\d+) it lacks are the label-choice measurement's", README)
+    if missing:  # README says how many are missing, and they are the label choice's
+        assert lacking and int(lacking[1]) == len(missing)
+        assert {s.group for s in plan() if s.name in missing} <= set(GROUPS)
+    else:
+        assert lacking is None
 
 
 def test_readme_headline_figures_are_the_seed_means():

@@ -304,6 +304,16 @@ experiments:
     seed: 2
     overrides: [train.epochs=20,
                 data.extra_labeled=reports/benchmark/suggest/seed2-no-uncertain/suggested.csv]
+  # Both pixel parts dropped (seed 2), after dropping either one alone took seed 0 from 15.39
+  # to the random arm's 13.75 or below: the target disagreement alone (scarcity orders nothing
+  # here). The CSV from `pph benchmark suggest --seed 2 --ablations`.
+  - name: bench-suggest-no-pixels-seed2
+    group: label-ablation
+    label: 5 % + 5 % by pph suggest without the uncertain- and rejected-pixel parts, seed 2
+    labeled_fraction: 0.05
+    seed: 2
+    overrides: [train.epochs=20,
+                data.extra_labeled=reports/benchmark/suggest/seed2-no-uncertain-rejected/suggested.csv]
   # Typical first (seed 2, one seed: a pilot of the next lever): the typicality part alone
   # with an equal share per category, the turn active learning at small budgets reports
   # (Hacohen, Dekel and Weinshall, ICML 2022); the CSV comes from `pph benchmark suggest
