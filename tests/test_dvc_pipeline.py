@@ -139,8 +139,8 @@ def test_suggest_ranks_an_experiment_as_it_ranks_the_workspace(repo, tmp_path):
 def test_benchmark_suggest_writes_each_arm_as_pph_suggest_ranks_it(repo, tmp_path,
                                                                    monkeypatch):
     """``pph benchmark suggest --ablations --typical``'s CSVs are ``pph suggest --rev``'s: all
-    parts, random at the seed, each part at weight 0, and typicality alone per category (right
-    after the fixture, as above)."""
+    parts, random at the seed, each part at weight 0, and typicality alone per category, each
+    from the benchmark's WEIGHTS (right after the fixture, as above)."""
     from pph.tools import bench_suggest
 
     name = dvc("exp", "list", "--all-commits", "--name-only", cwd=repo).stdout.split()[0]
@@ -161,8 +161,9 @@ def test_benchmark_suggest_writes_each_arm_as_pph_suggest_ranks_it(repo, tmp_pat
                              for a in ("--weight", f"{p}=0")),
                            "--weight", "typical=1", "--per-category"])):
         out = tmp_path / kind.replace(",", "").replace(" ", "-")
+        weights = [a for p, w in bench_suggest.WEIGHTS.items() for a in ("--weight", f"{p}={w}")]
         sh(sys.executable, "-m", "pph", "suggest", "-r", "r3", "--count", "5", "--rev", name,
-           "--out", str(out), *args, cwd=repo)
+           "--out", str(out), *weights, *args, cwd=repo)  # a later --weight replaces one
         assert (out / "suggested.csv").read_text() == written[kind].read_text(), kind
     assert all(len(pd.read_csv(p)) == 5 for p in written.values())
 

@@ -61,9 +61,10 @@ def test_an_ablation_is_set_beside_its_seeds_suggested_and_random_arms():
     assert no_u["vs_suggested"] == pytest.approx(-1.5) and no_u["vs_random"] == pytest.approx(-0.5)
     assert no_s["found"] is False and no_s["vs_suggested"] is None
     text = label_choice_markdown(lc)
+    assert "score part dropped in turn" in text
     assert "| 0 | no-u | without uncertain | 13.50 | 8.00 | 0.500 | -1.50 | -0.50 | 30 min |" in (
         text)
     assert "| 0 | no-s (not run) | without scarcity | – | – | – | – | – | – |" in text
     assert lc["met"] is None  # the ablations are no arm of the goal
-    assert "Each score part dropped" not in label_choice_markdown(label_choice(
+    assert "score part dropped in turn" not in label_choice_markdown(label_choice(
         SPECS, found, REFERENCE, {}))

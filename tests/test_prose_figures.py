@@ -44,7 +44,7 @@ def test_readme_says_how_many_runs_the_report_holds():
     assert found == len(BENCHMARK["runs"]) and planned == len(plan())
     missing = BENCHMARK["missing"]
     assert len(missing) == planned - found
-    lacking = re.search(r"the (\d+) it lacks are the label-choice measurement's", README)
+    lacking = re.search(r"the (\d+) it lacks (?:are|is) the label-choice measurement's", README)
     if missing:  # README says how many are missing, and they are the label choice's
         assert lacking and int(lacking[1]) == len(missing)
         assert {s.group for s in plan() if s.name in missing} <= set(GROUPS)
@@ -116,8 +116,9 @@ def test_readme_gives_the_size_of_dvc_dag(tmp_path):
 
 
 def test_readme_says_which_way_the_label_choice_went():
-    """README's warning names the seeds whose suggested arm lost to its random arm, and by how
-    much the suggested arms' mean MPJPE is higher over them."""
+    """README's warning names the seeds whose suggested arm lost to its random arm, by how
+    much the suggested arms' mean MPJPE is higher over them, and the MPJPE of the arms without
+    the uncertain-pixel part beside their random arms."""
     choice = BENCHMARK["label_choice"]
     pairs = choice["pairs"]
     seeds = _found(r"on the benchmark's seeds? ([\d, and]+) the 50 suggested labels trained a "
@@ -127,3 +128,11 @@ def test_readme_says_which_way_the_label_choice_went():
     higher, count = _found(r"final test MPJPE ([\d.]+) % higher over the (\w+) seeds", README)
     assert choice["rel"] < 0 and higher == f"{-100 * choice['rel']:.1f}"
     assert WORDS.index(count) == len(pairs)
+    # the arms without the uncertain-pixel part against their seeds' random arms
+    seeds, pairs = _found(r"without it the picks on seeds ([\d, and]+) end level with the random "
+                          r"ones or just below them \(MPJPE ([\d./ and]+)\)", README)
+    dropped = [a for a in choice["ablations"] if "without the uncertain-pixel part" in a["label"]]
+    assert [int(k) for k in re.findall(r"\d+", seeds)] == [a["seed"] for a in dropped]
+    assert re.findall(r"([\d.]+) / ([\d.]+)", pairs) == [
+        (f"{a['mpjpe']:.2f}", f"{a['mpjpe'] - a['vs_random']:.2f}") for a in dropped]
+    assert all(-0.5 < a["vs_random"] <= 0 for a in dropped)  # "level with or just below"

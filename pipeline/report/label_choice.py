@@ -123,12 +123,12 @@ def label_choice_markdown(lc: dict[str, Any]) -> str:
               f"{'–' if every is None else 'yes' if every else 'no'})."]
     if lc["ablations"]:
         lines += ["", "The suggestion with other weights, on the same base and budget: each "
-                  "score part dropped in turn (`pph suggest --weight PART=0`, the others at "
-                  "their defaults) and the typicality part alone with an equal share per "
-                  "category (`--weight typical=1 --per-category`, the others at 0); MPJPE "
-                  "differences to the seed's suggested arm (the default weights) and random "
-                  "arm, negative = lower error:", "",
-                  "| seed | run | labels | MPJPE | 2D L2 all | mIoU | vs default | "
+                  "score part dropped in turn from the suggested arm's weights (uncertain, "
+                  "rejected, disagreement and scarcity at 1) and the typicality part alone "
+                  "with an equal share per category (`--weight typical=1 --per-category`, the "
+                  "others at 0); MPJPE differences to the seed's suggested and random arms, "
+                  "negative = lower error:", "",
+                  "| seed | run | labels | MPJPE | 2D L2 all | mIoU | vs suggested | "
                   "vs random | wall |", "|---|---|---|---|---|---|---|---|---|"]
         for r in lc["ablations"]:
             values, wall = _cells(r)

@@ -25,9 +25,10 @@ from pipeline.suggest.score import (
     uncertain_share,
 )
 
-# typical: 0 until a measurement says it helps (reports/benchmark_notes.md, "Which images to
-# label next"); pph suggest --weight typical=1 turns it on
-DEFAULT_WEIGHTS = {"uncertain": 1.0, "rejected": 1.0, "disagreement": 1.0, "scarcity": 1.0,
+# uncertain: 0 since the benchmark measured it hurting (reports/benchmark_notes.md, "Which
+# images to label next": without it seeds 0 and 2 ended 1.91 and 0.54 lower in MPJPE);
+# typical: 0 until a measurement says it helps. ``--weight PART=1`` turns either on.
+DEFAULT_WEIGHTS = {"uncertain": 0.0, "rejected": 1.0, "disagreement": 1.0, "scarcity": 1.0,
                    "typical": 0.0}
 
 

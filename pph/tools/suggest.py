@@ -1,9 +1,10 @@
 """``pph suggest -r rK --count N --out DIR``: which unlabeled images to label next.
 
 Ranks recursion ``rK``'s unlabeled training samples by what that recursion's ``mc``,
-``filtered`` and ``targets`` artifacts say about them (:mod:`pipeline.suggest.score`: uncertain
-object pixels, pixels the visibility and agreement rules rejected, search targets far from the
-prediction, the category's labels so far), takes the ``N`` best apart in pose, and writes
+``filtered`` and ``targets`` artifacts say about them (:mod:`pipeline.suggest.score`: by
+default the object pixels the visibility and agreement rules rejected, search targets far from
+the prediction and the category's labels so far; the uncertain share of the object's pixels and
+the pose's typicality on request), takes the ``N`` best apart in pose, and writes
 
 * ``DIR/suggested.parquet`` and ``DIR/suggested.csv``: rank, sample id, category, image
   reference, score and each part;
@@ -156,8 +157,8 @@ def command(
     out: Annotated[Path, typer.Option(help="output folder: new, or an earlier suggestion's")] = ...,
     strategy: Annotated[str, typer.Option(help="score (the default) or random")] = "score",
     weight: Annotated[list[str] | None, typer.Option(
-        help="PART=WEIGHT, repeatable (parts: uncertain, rejected, disagreement, scarcity at "
-             "1, typical at 0 by default; 0 drops one)", show_default=False)] = None,
+        help="PART=WEIGHT, repeatable (parts: rejected, disagreement, scarcity at 1, "
+             "uncertain and typical at 0 by default; 0 drops one)", show_default=False)] = None,
     diversity: Annotated[float, typer.Option(
         help="how strongly a pick near an earlier one in pose is held back (0: not)")] = 0.5,
     per_category: Annotated[bool, typer.Option(
