@@ -15,6 +15,8 @@ from pipeline.hulls import HullSet
 from pipeline.pseudo.io import MCRows, read_filtered, read_mc, read_targets
 from pipeline.suggest.score import (
     PARTS,
+    CategoryPoses,
+    category_poses,
     choose,
     combine,
     pose_features,
@@ -61,9 +63,10 @@ def check_count(count: int, available: int, what: str) -> None:
 def score_parts(
     unlabeled: PreparedData, all_train: PreparedData, hulls: HullSet, mc: Path,
     filtered: Path, targets: Path,
-) -> tuple[dict[str, np.ndarray], list[np.ndarray], MCRows]:
+) -> tuple[dict[str, np.ndarray], list[np.ndarray], dict[str, CategoryPoses], MCRows]:
     """Every part of :mod:`pipeline.suggest.score` for each sample of ``unlabeled`` (in its
-    order), their pose features and the decoded ``mc`` rows, from one recursion's three
+    order), their pose features, their :func:`~pipeline.suggest.score.category_poses` and the
+    decoded ``mc`` rows, from one recursion's three
     artifacts (each read once)."""
     mc_rows = read_mc(mc, unlabeled, hulls)
     kept = read_filtered(filtered, unlabeled, maps=("pseudo_labels",))
@@ -73,15 +76,16 @@ def score_parts(
                                           strict=True) if lab)
     counts = {c: labeled.get(c, 0) for c in dict.fromkeys(all_train.categories)}
     features = pose_features(mc_rows.keypoints_3d)
+    groups = category_poses(features, unlabeled.categories)
     parts = {
         "uncertain": uncertain_share(mc_rows.labels, mc_rows.certain),
         "rejected": rejected_share(mc_rows.labels, mc_rows.certain, kept.pseudo_labels),
         "disagreement": target_disagreement(mc_rows.keypoints_2d, searched.targets, has_target,
                                             unlabeled.images.shape[1]),
         "scarcity": scarcity(unlabeled.categories, counts),
-        "typical": typicality(features, unlabeled.categories),
+        "typical": typicality(features, unlabeled.categories, groups),
     }
-    return parts, features, mc_rows
+    return parts, features, groups, mc_rows
 
 
 def suggest(
@@ -100,9 +104,11 @@ def suggest(
                         f"{', '.join(PARTS)})")
     unlabeled = train.subset(~train.is_labeled)
     check_count(count, len(unlabeled), "unlabeled samples of the training split")
-    parts, features, mc_rows = score_parts(unlabeled, train, hulls, mc, filtered, targets)
+    parts, features, groups, mc_rows = score_parts(unlabeled, train, hulls, mc, filtered,
+                                                   targets)
     score = combine(parts, weights)
-    index = choose(score, features, unlabeled.categories, count, diversity, per_category)
+    index = choose(score, features, unlabeled.categories, count, diversity, per_category,
+                   groups)
     return Suggestion(
         index, [unlabeled.sample_ids[i] for i in index],
         [unlabeled.categories[i] for i in index], score[index],

@@ -146,13 +146,15 @@ def category_poses(features: list[np.ndarray], categories: list[str]) -> dict[st
     return out
 
 
-def typicality(features: list[np.ndarray], categories: list[str]) -> np.ndarray:
+def typicality(features: list[np.ndarray], categories: list[str],
+               groups: dict[str, CategoryPoses] | None = None) -> np.ndarray:
     """``(N,)``: the mean of ``exp(-d^2 / (2 s))`` over the other candidates of each sample's
     category (``d`` the pose-feature distance, ``s`` the category's scale, as in
     :func:`choose`): near 1 in the densest part of the category's poses, near 0 for an
-    outlier; 0 for a category's only candidate."""
+    outlier; 0 for a category's only candidate. ``groups``: :func:`category_poses` of the
+    same features, when the caller has them."""
     out = np.zeros(len(categories))
-    for group in category_poses(features, categories).values():
+    for group in (groups or category_poses(features, categories)).values():
         n = len(group.index)
         if n > 1:
             kernel = np.exp(-group.d2 / (2 * group.scale))
@@ -186,19 +188,21 @@ def category_quota(categories: list[str], count: int) -> dict[str, int]:
 def choose(
     score: np.ndarray, features: list[np.ndarray], categories: list[str], count: int,
     diversity: float, per_category: bool = False,
+    groups: dict[str, CategoryPoses] | None = None,
 ) -> np.ndarray:
     """Indices of ``count`` samples, best first: each step takes the sample of highest
     ``score - diversity * similarity`` to those already taken of its category, where
     similarity is ``exp(-d^2 / (2 s^2))`` of the feature distance ``d`` and ``s`` the median
     distance between two samples of that category. With ``per_category`` a category stops
-    once it has its :func:`category_quota`. Ties go to the earlier sample."""
+    once it has its :func:`category_quota`. Ties go to the earlier sample. ``groups``:
+    :func:`category_poses` of the same features, when the caller has them."""
     n = len(score)
     if not 0 < count <= n:
         raise ValueError(f"choose: expected 0 < count <= {n}, got {count}")
     score = np.asarray(score, dtype=np.float64)
     penalty = np.zeros(n)
     closed = np.zeros(n, dtype=bool)  # taken, or of a category that has its quota
-    groups = category_poses(features, categories)
+    groups = groups or category_poses(features, categories)
     quota = category_quota(categories, count) if per_category else None
     taken_of = dict.fromkeys(groups, 0)
     order = []
@@ -211,7 +215,7 @@ def choose(
         taken_of[categories[best]] += 1
         if quota is not None and taken_of[categories[best]] == quota[categories[best]]:
             closed[group.index] = True
-        d2 = ((group.features - features[best]) ** 2).sum(-1)
+        d2 = group.d2[np.searchsorted(group.index, best)]  # best's row (index is sorted)
         penalty[group.index] = np.maximum(penalty[group.index],
                                           np.exp(-d2 / (2 * group.scale)))
     return np.asarray(order, dtype=np.int64)

@@ -231,7 +231,7 @@ def rank_recursion(source: Source, set_: list[str] | None, recursion: str, count
         ids = random_choice(train, count, seed)
         where = {s: i for i, s in enumerate(unlabeled.sample_ids)}
         index = np.array([where[s] for s in ids], dtype=np.int64)
-        all_parts, _, all_mc = score_parts(unlabeled, train, hulls, dirs["mc"],
+        all_parts, _, _, all_mc = score_parts(unlabeled, train, hulls, dirs["mc"],
                                            dirs["filtered"], dirs["targets"])
         score = combine(all_parts, weights)[index]
         parts = {name: values[index] for name, values in all_parts.items()}
